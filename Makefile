@@ -1,0 +1,35 @@
+# Two commands for a fresh machine:  `make demo`  and  `make test`.
+# Each creates .venv when it is missing and installs the project with the CPU torch wheel.
+# Override the torch requirement with e.g. `make test TORCH_SPEC="torch==2.13.0+cu126"`.
+PYTHON ?= python3
+VENV ?= .venv
+TORCH_SPEC ?= torch==2.13.0
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.kosnet-installed
+DEMO_OUT ?= demo_out
+
+.PHONY: demo test venv lint bench clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q "$(TORCH_SPEC)"
+	$(PY) -m pip install -q -e ".[dev]"
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/kosnet demo --out $(DEMO_OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q -n 2 --durations=15
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check kosnet fusion tests examples benchmarks
+
+bench: $(STAMP)
+	$(PY) -m benchmarks --quick
+
+clean:
+	rm -rf $(VENV) $(DEMO_OUT) build *.egg-info

@@ -1,0 +1,1 @@
+"""The ``kosnet`` command line (see ``kosnet --help``)."""

@@ -1,0 +1,72 @@
+"""SE(3) helpers agree with gtsam.Pose3 (the reference for the tangent convention)."""
+
+import gtsam
+import numpy as np
+import pytest
+
+from kosnet.errors import PoseError
+from kosnet.geometry import se3
+
+RNG = np.random.default_rng(1)
+XIS = [RNG.normal(size=6) for _ in range(20)] + [
+    np.zeros(6),
+    np.array([1e-9, -2e-9, 3e-9, 0.1, 0.2, 0.3]),
+    np.array([np.pi - 1e-7, 0.0, 0.0, 1.0, 0.0, 0.0]),
+    np.array([0.0, (np.pi - 1e-11), 0.0, 0.0, 0.0, 1.0]),
+    np.array([1.0, 1.0, 1.0, 0.0, 0.0, 0.0]) / np.sqrt(3) * (np.pi - 1e-5),
+]
+
+
+@pytest.mark.parametrize("xi", XIS)
+def test_exp_log_adjoint_match_gtsam(xi):
+    T = se3.exp_se3(xi)
+    ref = gtsam.Pose3.Expmap(xi)
+    np.testing.assert_allclose(T, ref.matrix(), atol=1e-12)
+    np.testing.assert_allclose(se3.exp_se3(se3.log_se3(T)), T, atol=1e-12)
+    np.testing.assert_allclose(se3.adjoint(T), ref.AdjointMap(), atol=1e-12)
+    np.testing.assert_allclose(se3.inverse(T), ref.inverse().matrix(), atol=1e-12)
+
+
+@pytest.mark.parametrize("xi", XIS[:20])
+def test_log_matches_gtsam(xi):
+    T = se3.exp_se3(xi)
+    np.testing.assert_allclose(se3.log_se3(T), gtsam.Pose3.Logmap(gtsam.Pose3(T)), atol=1e-12)
+
+
+def test_retract_and_local_match_gtsam():
+    for _ in range(10):
+        T = se3.exp_se3(RNG.normal(size=6))
+        xi = RNG.normal(size=6) * 0.3
+        P = gtsam.Pose3(T)
+        np.testing.assert_allclose(se3.retract(T, xi), P.retract(xi).matrix(), atol=1e-12)
+        T1 = se3.retract(T, xi)
+        np.testing.assert_allclose(se3.local(T, T1), P.localCoordinates(gtsam.Pose3(T1)), atol=1e-10)
+
+
+def test_adjoint_identity():
+    T = se3.exp_se3(RNG.normal(size=6))
+    xi = RNG.normal(size=6)
+    np.testing.assert_allclose(T @ se3.exp_se3(xi), se3.exp_se3(se3.adjoint(T) @ xi) @ T, atol=1e-12)
+
+
+def test_right_jacobian_matches_gtsam():
+    for _ in range(5):
+        w = RNG.normal(size=3)
+        np.testing.assert_allclose(se3.so3_right_jacobian(w), gtsam.Rot3.ExpmapDerivative(w), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    "bad, fragment",
+    [
+        (np.eye(3), "4x4"),
+        (np.full((4, 4), np.nan), "finite"),
+        (np.diag([1.0, 1.0, 2.0, 1.0]), "rotation"),
+        (np.diag([1.0, 1.0, -1.0, 1.0]), "rotation"),
+        (np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 1, 1.0]]), "[0, 0, 0, 1]"),
+        ("pose", "4x4"),
+    ],
+)
+def test_validate_pose_rejects(bad, fragment):
+    with pytest.raises(PoseError, match="my_pose") as info:
+        se3.validate_pose(bad, "my_pose")
+    assert fragment in str(info.value)
