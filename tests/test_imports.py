@@ -12,7 +12,7 @@ HEAVY = ("torch", "moderngl", "rerun")
     "statement",
     [
         "import kosnet",
-        "import kosnet.geometry, kosnet.objects",
+        "import kosnet.geometry, kosnet.objects, kosnet.schema, kosnet.metrics",
         "import kosnet.cli.main",
     ],
 )
