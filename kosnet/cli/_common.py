@@ -1,0 +1,68 @@
+"""Helpers shared by the sub-commands: JSON output, progress bars, image reading."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+
+from kosnet.errors import DataError
+
+T = TypeVar("T")
+
+__all__ = ["print_json", "progress", "read_rgb", "parse_color"]
+
+
+def print_json(doc: Any) -> None:
+    """Print a JSON document to stdout (numpy converted; NaN refused)."""
+    from kosnet.schema.jsonio import dumps
+
+    sys.stdout.write(dumps(doc, indent=2) + "\n")
+
+
+def progress(items: Iterable[T], *, desc: str, total: int | None = None, unit: str = "it") -> Iterable[T]:
+    """A tqdm progress bar on stderr (silent when stderr is not a terminal and CI is set)."""
+    from tqdm import tqdm
+
+    return tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """Read an image file as (H, W, 3) uint8 RGB, with a one-line error for unreadable files."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise DataError(f"image: {p} does not exist", field="image")
+    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise DataError(f"image: cannot read {p} as an image", field="image")
+    if img.dtype != np.uint8:
+        raise DataError(f"image: {p} has dtype {img.dtype}; expected 8-bit colour", field="image")
+    if img.ndim == 2:
+        img = np.repeat(img[..., None], 3, axis=2)
+    elif img.shape[2] == 4:
+        img = img[..., :3]
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def parse_color(text: str, field: str) -> tuple[float, float, float]:
+    """``"r,g,b"`` with components in [0, 1]."""
+    from kosnet.errors import field_error, KosnetError
+
+    try:
+        parts = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise field_error(KosnetError, field, "r,g,b in [0, 1]", text) from None
+    if len(parts) != 3 or not all(0.0 <= p <= 1.0 for p in parts):
+        raise field_error(KosnetError, field, "r,g,b in [0, 1]", text)
+    return parts  # type: ignore[return-value]
+
+
+def dumps_line(doc: Any) -> str:
+    """One compact JSON line."""
+    return json.dumps(doc, allow_nan=False, separators=(",", ":"))

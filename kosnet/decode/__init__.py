@@ -1,0 +1,5 @@
+"""Belief maps -> detections with distributions -> poses (KOSNet), and cuboid keypoints + PnP (DOPE)."""
+
+from kosnet.decode.kos import DecodeConfig, decode_kosnet, gaussian_pose, histogram_mean_std, map_pose, to_original_camera
+
+__all__ = ["DecodeConfig", "decode_kosnet", "gaussian_pose", "histogram_mean_std", "map_pose", "to_original_camera"]

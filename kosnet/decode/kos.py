@@ -1,0 +1,320 @@
+"""KOSNet belief maps -> detections with distributions -> MAP poses and Gaussian pose approximations.
+
+Everything here is numpy: the maps of one image, as (C, h, w) arrays per head, in the network-input
+image (output stride 8). :func:`decode_kosnet` returns :class:`kosnet.schema.Detection` objects in the
+network-input camera; :func:`to_original_camera` maps them back to the camera of the original image.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from kosnet.geometry import CameraIntrinsics, KOSParams, kos_jacobian, pose_from_kos
+from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
+from kosnet.geometry.kos import ray_rotation
+from kosnet.decode.peaks import cell_to_pixel, find_peaks, ideal_blob_covariance, polar_profile, sample_bilinear
+from kosnet.errors import KosnetError
+from kosnet.objects import ObjectModel
+from kosnet.schema import Detection
+
+__all__ = [
+    "DecodeConfig",
+    "decode_kosnet",
+    "gaussian_pose",
+    "map_pose",
+    "histogram_mean_std",
+    "to_original_camera",
+]
+
+UNIFORM_STD_CIRCULAR = 2.0 * math.pi / math.sqrt(12.0)
+UNIFORM_STD_ELEVATION = math.pi / math.sqrt(12.0)
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Decoder settings (cells are output cells of the network, stride 8).
+
+    Attributes:
+        stride: output stride of the network, pixels per cell.
+        center_threshold: minimum centre belief for a detection.
+        north_threshold: minimum north belief for a north point.
+        max_detections: per object and image.
+        nms_cells: suppression radius of centre peaks.
+        keypoint_sigma_cells: the fixed sigma of the keypoint target blobs (subtracted from measured spreads).
+        ring_sigma_cells: the radial sigma of the bounding-circle target ring.
+        min_center_std_px: floor of the centre's standard deviation, pixels.
+        min_radius_std_px: floor of the radius's standard deviation, pixels.
+        min_angle_std_rad: floor of an angle's standard deviation (half a bin: the targets' floor).
+        hist_floor: added to every histogram value, so that a histogram is never all zero.
+    """
+
+    stride: int = 8
+    center_threshold: float = 0.15
+    north_threshold: float = 0.1
+    max_detections: int = 8
+    nms_cells: int = 2
+    keypoint_sigma_cells: float = 1.0
+    ring_sigma_cells: float = 0.75
+    min_center_std_px: float = 0.75
+    min_radius_std_px: float = 0.5
+    min_angle_std_rad: float = math.radians(2.5)
+    hist_floor: float = 1e-6
+
+
+def histogram_mean_std(hist: np.ndarray, circular: bool, lo: float, hi: float) -> tuple[float, float]:
+    """Mean and standard deviation (radians) of a histogram over [lo, hi) (circular: about its peak)."""
+    h = np.clip(np.asarray(hist, dtype=np.float64), 0.0, None)
+    n = h.size
+    width = (hi - lo) / n
+    centers = lo + (np.arange(n) + 0.5) * width
+    p = h / h.sum()
+    if circular:
+        k = int(np.argmax(h))
+        d = (centers - centers[k] + math.pi) % (2.0 * math.pi) - math.pi
+        mean_d = float(p @ d)
+        var = float(p @ (d - mean_d) ** 2) + width**2 / 12.0
+        return (centers[k] + mean_d) % (2.0 * math.pi), math.sqrt(var)
+    mean = float(p @ centers)
+    var = float(p @ (centers - mean) ** 2) + width**2 / 12.0
+    return mean, math.sqrt(var)
+
+
+def _spread_cov(moments: np.ndarray, sigma_cells: float, stride: int, min_std_px: float) -> np.ndarray:
+    """Blob second moments minus the target's own width, in px^2, eigenvalues floored."""
+    excess = (np.asarray(moments) - ideal_blob_covariance(float(sigma_cells))) * stride**2
+    w, V = np.linalg.eigh(0.5 * (excess + excess.T))
+    w = np.maximum(w, min_std_px**2)
+    return (V * w) @ V.T
+
+
+def _radius(circle: np.ndarray, x: float, y: float, cfg: DecodeConfig) -> tuple[float, float] | None:
+    h, w = circle.shape
+    radii = np.arange(0.5, max(h, w), 0.25)
+    prof = polar_profile(circle, x, y, radii)
+    k = int(np.argmax(prof))
+    if prof[k] <= 0.05:
+        return None
+    if 0 < k < len(prof) - 1:
+        a, b, c = prof[k - 1], prof[k], prof[k + 1]
+        den = a - 2 * b + c
+        shift = 0.5 * (a - c) / den if den < 0 else 0.0
+    else:
+        shift = 0.0
+    r_cells = float(radii[k] + 0.25 * np.clip(shift, -1.0, 1.0))
+    # Spread: the second moment of the profile's upper half, less the ring's own width.
+    sel = prof >= 0.5 * prof[k]
+    near = sel & (np.abs(radii - r_cells) < 4 * cfg.ring_sigma_cells + 1.0)
+    wts = prof[near]
+    var = float(wts @ (radii[near] - r_cells) ** 2 / wts.sum()) if wts.sum() > 0 else 0.0
+    ideal = _ideal_ring_var(cfg.ring_sigma_cells)
+    std_px = math.sqrt(max(var - ideal, 0.0)) * cfg.stride
+    return r_cells * cfg.stride, max(std_px, cfg.min_radius_std_px)
+
+
+def _ideal_ring_var(sigma: float) -> float:
+    radii = np.arange(-6 * sigma, 6 * sigma + 1e-9, 0.25)
+    prof = np.exp(-(radii**2) / (2 * sigma**2))
+    sel = prof >= 0.5
+    return float(prof[sel] @ radii[sel] ** 2 / prof[sel].sum())
+
+
+def _inplane_z_from_north(center_px: np.ndarray, north_px: np.ndarray, camera: CameraIntrinsics) -> float:
+    """The in-plane angle of the object's z axis read from the north point, in the virtual camera."""
+    Kinv = np.linalg.inv(camera.K)
+    rc = Kinv @ [center_px[0], center_px[1], 1.0]
+    rn = Kinv @ [north_px[0], north_px[1], 1.0]
+    R_ray = ray_rotation(rc / np.linalg.norm(rc))
+    q = R_ray.T @ rn
+    return math.atan2(q[1] / q[2], q[0] / q[2]) % (2.0 * math.pi)
+
+
+def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tuple[np.ndarray, str]:
+    """The MAP pose of a detection and the in-plane angle it used (``"z"`` from the north point, or ``"x"``).
+
+    The north point wins when its direction is better determined than the in-plane-x histogram:
+    its angular std, north_std / |north - centre|, is below the histogram's std.
+    """
+    el_bins = elevation_bins(det.elevation_hist.size)
+    az_bins = circular_bins(det.azimuth_hist.size)
+    ip_bins = circular_bins(det.inplane_x_hist.size)
+    elevation = LogDensity(det.elevation_hist, el_bins).peak[0]
+    azimuth = LogDensity(det.azimuth_hist, az_bins).peak[0]
+    inplane_x = LogDensity(det.inplane_x_hist, ip_bins).peak[0]
+    _, ip_std = histogram_mean_std(det.inplane_x_hist, True, 0.0, 2 * math.pi)
+    use = "x"
+    inplane_z = 0.0
+    if det.north_px is not None and det.north_cov_px2 is not None:
+        arm = float(np.linalg.norm(det.north_px - det.center_px))
+        north_std = math.sqrt(float(np.max(np.linalg.eigvalsh(det.north_cov_px2))))
+        if arm > 2.0 * north_std and north_std / arm < ip_std:
+            use = "z"
+            inplane_z = _inplane_z_from_north(det.center_px, det.north_px, camera)
+    params = KOSParams(
+        center_px=np.asarray(det.center_px, dtype=np.float64),
+        north_px=np.asarray(det.north_px if det.north_px is not None else det.center_px, dtype=np.float64),
+        radius_px=float(det.radius_px),
+        distance=0.0,
+        azimuth=azimuth,
+        elevation=elevation,
+        inplane_x=inplane_x,
+        inplane_z=inplane_z,
+    )
+    return pose_from_kos(params, camera, obj, inplane=use), use
+
+
+def gaussian_pose(
+    det: Detection, camera: CameraIntrinsics, obj: ObjectModel, *, prior_rot_std_rad: float = math.pi,
+    prior_trans_std_m: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Gaussian pose approximation of a detection: (cam_from_object, 6x6 covariance).
+
+    The covariance is (J^T W J + P)^-1 with J the KOS Jacobian rows that were measured (centre, radius,
+    azimuth, elevation, and either the north point or in-plane-x, never both: they measure the same
+    in-plane rotation), W their inverse variances (angles from the histograms' spreads) and P a weak
+    prior (``prior_rot_std_rad``, ``prior_trans_std_m``) that keeps unobservable directions finite.
+    """
+    T, use = map_pose(det, camera, obj)
+    J = kos_jacobian(T, camera, obj)
+    _, el_std = histogram_mean_std(det.elevation_hist, False, -math.pi / 2, math.pi / 2)
+    _, az_std = histogram_mean_std(det.azimuth_hist, True, 0.0, 2 * math.pi)
+    _, ip_std = histogram_mean_std(det.inplane_x_hist, True, 0.0, 2 * math.pi)
+    rows = [J[0:2], J[2:3], J[3:4], J[4:5]]
+    covs = [det.center_cov_px2, np.array([[det.radius_std_px**2]]), np.array([[az_std**2]]), np.array([[el_std**2]])]
+    if use == "z":
+        rows.append(J[7:9])
+        covs.append(det.north_cov_px2)
+    else:
+        rows.append(J[5:6])
+        covs.append(np.array([[ip_std**2]]))
+    info = np.diag([prior_rot_std_rad**-2] * 3 + [prior_trans_std_m**-2] * 3)
+    for Jr, C in zip(rows, covs):
+        info += Jr.T @ np.linalg.solve(C, Jr)
+    cov = np.linalg.inv(info)
+    return T, 0.5 * (cov + cov.T)
+
+
+def _block(maps: Mapping[str, np.ndarray], head: str, j: int, n_obj: int) -> np.ndarray:
+    vol = np.asarray(maps[head])
+    if vol.ndim != 3 or vol.shape[0] % n_obj:
+        raise KosnetError(f"maps.{head}: expected (C, h, w) with C a multiple of {n_obj}, found {vol.shape}")
+    c = vol.shape[0] // n_obj
+    return vol[j * c : (j + 1) * c]
+
+
+def decode_kosnet(
+    maps: Mapping[str, np.ndarray],
+    objects: Sequence[ObjectModel],
+    camera: CameraIntrinsics,
+    config: DecodeConfig = DecodeConfig(),
+    *,
+    with_pose: bool = True,
+) -> list[Detection]:
+    """Decode one image's KOSNet maps into detections (network-input camera).
+
+    Args:
+        maps: ``keypoints`` (n_obj*K, h, w), ``links`` (n_obj*2(K-1), h, w), ``circle`` (n_obj, h, w),
+            ``elevation`` (n_obj*36, h, w), ``azimuth`` and ``inplane_x`` (n_obj*72, h, w).
+        objects: one model per channel block, in the network's order.
+        camera: intrinsics of the network-input image (after letterboxing).
+        config: thresholds and target widths.
+        with_pose: also attach the MAP pose and its Gaussian covariance (``cam_from_object``,
+            ``pose_covariance``).
+
+    Returns:
+        Detections, strongest first per object. An image with no centre peak gives an empty list.
+    """
+    n_obj = len(objects)
+    out: list[Detection] = []
+    s = config.stride
+    for j, obj in enumerate(objects):
+        kp = _block(maps, "keypoints", j, n_obj)
+        links = _block(maps, "links", j, n_obj)
+        circle = _block(maps, "circle", j, n_obj)[0]
+        el_vol = _block(maps, "elevation", j, n_obj)
+        az_vol = _block(maps, "azimuth", j, n_obj)
+        ip_vol = _block(maps, "inplane_x", j, n_obj)
+        centres = find_peaks(kp[0], threshold=config.center_threshold, max_peaks=config.max_detections,
+                             nms_cells=config.nms_cells)
+        norths = find_peaks(kp[1], threshold=config.north_threshold, max_peaks=4 * config.max_detections,
+                            nms_cells=1) if kp.shape[0] > 1 else []
+        for pk in centres:
+            center_px = np.array([cell_to_pixel(pk.x, s), cell_to_pixel(pk.y, s)], dtype=np.float64)
+            center_cov = _spread_cov(pk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px)
+            radius = _radius(circle, pk.x, pk.y, config)
+            if radius is None:
+                continue
+            radius_px, radius_std = radius
+            north_px = north_cov = None
+            best = 0.0
+            for nk in norths:
+                d = np.array([pk.x - nk.x, pk.y - nk.y])
+                dist = float(np.linalg.norm(d))
+                if dist > 1.5 * radius_px / s + 1.0:
+                    continue
+                if dist < 1.0:
+                    agree = 1.0  # north on the centre: looking along the axis, links are undefined there
+                else:
+                    link = sample_bilinear(links[0:2], nk.x, nk.y)
+                    agree = max(0.0, float(link @ d) / (dist * max(float(np.linalg.norm(link)), 1e-6)))
+                score = nk.value * agree
+                if score > best:
+                    best = score
+                    north_px = np.array([cell_to_pixel(nk.x, s), cell_to_pixel(nk.y, s)])
+                    north_cov = _spread_cov(nk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px)
+            hists = [np.clip(sample_bilinear(v, pk.x, pk.y), 0.0, None) + config.hist_floor for v in (el_vol, az_vol, ip_vol)]
+            det = Detection(
+                object=obj.name,
+                score=float(np.clip(pk.value, 0.0, 1.0)),
+                center_px=center_px,
+                center_cov_px2=center_cov,
+                radius_px=float(radius_px),
+                radius_std_px=float(radius_std),
+                elevation_hist=hists[0],
+                azimuth_hist=hists[1],
+                inplane_x_hist=hists[2],
+                north_px=north_px,
+                north_cov_px2=north_cov,
+            )
+            if with_pose:
+                try:
+                    T, cov = gaussian_pose(det, camera, obj)
+                except KosnetError:
+                    continue  # a peak whose pose is impossible (inside the sphere): not a detection
+                det = replace(det, cam_from_object=T, pose_covariance=cov)
+            out.append(det)
+    return out
+
+
+def to_original_camera(
+    det: Detection, scale: float, pad: tuple[int, int], original: CameraIntrinsics, obj: ObjectModel | None = None
+) -> Detection:
+    """Map a detection from the letterboxed network input back to the original image.
+
+    Pixels map as u = (u_in - pad + 0.5) / scale - 0.5; covariances scale by 1 / scale^2. The pose does
+    not change (both cameras see the same rays), except that it is recomputed when ``obj`` is given.
+    """
+    def px(p: np.ndarray | None) -> np.ndarray | None:
+        return None if p is None else (np.asarray(p) - np.asarray(pad) + 0.5) / scale - 0.5
+
+    def cov(c: np.ndarray | None) -> np.ndarray | None:
+        return None if c is None else np.asarray(c) / scale**2
+
+    out = replace(
+        det,
+        center_px=px(det.center_px),
+        center_cov_px2=cov(det.center_cov_px2),
+        north_px=px(det.north_px),
+        north_cov_px2=cov(det.north_cov_px2),
+        radius_px=det.radius_px / scale,
+        radius_std_px=det.radius_std_px / scale,
+        cam_from_object=None,
+        pose_covariance=None,
+    )
+    if obj is not None and det.cam_from_object is not None:
+        T, C = gaussian_pose(out, original, obj)
+        out = replace(out, cam_from_object=T, pose_covariance=C)
+    return out

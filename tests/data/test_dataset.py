@@ -1,0 +1,122 @@
+"""The torch Dataset: team-contracts shapes, letterboxing with K adjusted, deterministic samples."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from kosnet.data.dataset import BopKosDataset, letterbox
+from kosnet.data.targets import to_output_cells
+from kosnet.errors import DataError
+from kosnet.geometry import CameraIntrinsics, kos_from_pose
+from tests.data.helpers import write_fake_dataset
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bop")
+    truth = write_fake_dataset(root, scenes=2, images=2, size=(96, 64))
+    return root, truth
+
+
+@pytest.mark.parametrize(
+    "arch,K",
+    [("kosnet-kp2", 2), ("kosnet-kp7", 7), ("dope", 9)],
+)
+def test_shapes_match_team_contracts(dataset_root, arch, K):
+    root, _ = dataset_root
+    ds = BopKosDataset(root, arch=arch, input_size=(64, 48), uncertainty="fd")
+    assert len(ds) == 4 and ds.objects == ("mug", "plate")
+    s = ds[0]
+    n, h, w = 2, 6, 8
+    assert s["image"].shape == (3, 48, 64) and s["image"].dtype == torch.float32
+    assert 0.0 <= float(s["image"].min()) and float(s["image"].max()) <= 1.0
+    if arch == "dope":
+        expected = {"beliefs": n * 9, "affinities": n * 16}
+    else:
+        expected = {
+            "keypoints": n * K,
+            "links": n * 2 * (K - 1),
+            "circle": n,
+            "elevation": n * 36,
+            "azimuth": n * 72,
+            "inplane_x": n * 72,
+        }
+    assert set(s) == {"image", "weight", *expected}
+    for key, c in expected.items():
+        assert s[key].shape == (c, h, w) and s[key].dtype == torch.float32, key
+    assert s["weight"].shape == () and float(s["weight"]) == 1.0
+    batch = torch.utils.data.default_collate([ds[0], ds[1]])
+    assert batch["image"].shape == (2, 3, 48, 64)
+
+
+def test_letterbox_and_channel_blocks(dataset_root):
+    root, truth = dataset_root
+    ds = BopKosDataset(
+        root, objects=["plate", "mug"], input_size=(64, 64), uncertainty="spike", augment=False
+    )
+    assert ds.obj_ids == (2, 1)
+    for index in range(len(ds)):
+        rec = ds.record(index)
+        cam = ds.input_camera(index)
+        assert (cam.width, cam.height) == (64, 64)
+        s = ds[index]
+        for block, obj in enumerate((truth["models"][1], truth["models"][0])):
+            T = truth["poses"][(rec.scene_id, rec.im_id)][1 - block]
+            kos = kos_from_pose(T, cam, obj)
+            centre = s["keypoints"][2 * block].numpy()
+            i, j = np.unravel_index(np.argmax(centre), centre.shape)
+            c = to_output_cells(kos.center_px, 8)
+            assert abs(j - c[0]) <= 0.5 + 1e-9 and abs(i - c[1]) <= 0.5 + 1e-9
+    # 96 x 64 into 64 x 64: scaled by 2/3, padded 10 rows top and bottom; the padding stays black.
+    img = ds[0]["image"]
+    assert float(img[:, :10].abs().max()) == 0.0 and float(img[:, 54:].abs().max()) == 0.0
+
+
+def test_letterbox_matches_scaled_camera():
+    cam = CameraIntrinsics(50.0, 50.0, 47.5, 31.5, 96, 64)
+    img = np.zeros((64, 96, 3), np.uint8)
+    img[31:33, 47:49] = 255  # a blob around the principal point (47.5, 31.5)
+    out, new = letterbox(img, cam, (48, 48))
+    ys, xs = np.nonzero(out[..., 0])
+    w = out[ys, xs, 0].astype(float)
+    np.testing.assert_allclose(
+        [np.sum(xs * w) / w.sum(), np.sum(ys * w) / w.sum()], [new.cx, new.cy], atol=0.05
+    )
+    assert new.fx == pytest.approx(25.0) and new.cy == pytest.approx((31.5 + 0.5) * 0.5 - 0.5 + 8)
+
+
+def test_deterministic_per_seed_epoch_index(dataset_root):
+    root, _ = dataset_root
+    a = BopKosDataset(root, input_size=(64, 48), uncertainty="fd", seed=3)
+    b = BopKosDataset(root, input_size=(64, 48), uncertainty="fd", seed=3)
+    b[1]  # touching other samples first changes nothing
+    torch.testing.assert_close(a[2]["image"], b[2]["image"], rtol=0, atol=0)
+    a.set_epoch(1)
+    assert not torch.equal(a[2]["image"], b[2]["image"])
+    b.set_epoch(1)
+    torch.testing.assert_close(a[2]["image"], b[2]["image"], rtol=0, atol=0)
+    torch.testing.assert_close(a[2]["azimuth"], b[2]["azimuth"], rtol=0, atol=0)
+
+
+def test_fd_needs_labels(tmp_path):
+    write_fake_dataset(tmp_path, scenes=1, images=1, labels=False)
+    with pytest.raises(DataError, match="scene_kos.json.*uncertainty='spike'"):
+        BopKosDataset(tmp_path, input_size=(64, 48), uncertainty="fd")
+    ds = BopKosDataset(tmp_path, input_size=(64, 48), uncertainty="spike")
+    assert ds[0]["azimuth"].shape == (144, 6, 8)
+    with pytest.raises(ValueError, match="multiples of the stride"):
+        BopKosDataset(tmp_path, input_size=(60, 48), uncertainty="spike")
+
+
+def test_import_kosnet_data_is_light():
+    code = (
+        "import kosnet.data, kosnet.data.bop, kosnet.data.targets, kosnet.data.augment, sys;"
+        "print(','.join(m for m in ('torch', 'moderngl') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == ""

@@ -1,0 +1,237 @@
+"""The synthetic generator: an independent re-read of the files it writes, and the scene randomisation."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from kosnet.data.bop import BopDataset
+from kosnet.data.dataset import BopKosDataset
+from kosnet.data.generator import RenderConfig, render_dataset
+from kosnet.data.randomize import RandomizationRanges, sample_camera, sample_scene
+from kosnet.errors import DataError
+from kosnet.geometry.se3 import inverse
+from kosnet.objects import load_object
+
+W, H = 96, 80
+
+
+@pytest.fixture(scope="module")
+def rendered(tmp_path_factory):
+    out = tmp_path_factory.mktemp("synth")
+    config = RenderConfig(
+        out=out, objects=("mug", "plate"), scenes=2, images_per_scene=2, resolution=(W, H), seed=5
+    )
+    summary = render_dataset(config, progress=False)
+    assert summary.scenes_rendered == 2 and summary.images_rendered == 4
+    return out
+
+
+def _mat(values, shape):
+    return np.asarray(values, dtype=np.float64).reshape(shape)
+
+
+def test_independent_reread_of_written_files(rendered):
+    split = rendered / "train"
+    info = json.loads((rendered / "models" / "models_info.json").read_text())
+    names = json.loads((rendered / "models" / "objects.json").read_text())
+    assert names == {"1": "mug", "2": "plate"}
+    assert (
+        info["1"]["diameter"] > 100 and "symmetries_continuous" in info["2"]
+    )  # millimetres; plate symmetric
+    scenes = sorted(p for p in split.iterdir() if p.is_dir())
+    assert [p.name for p in scenes] == ["000000", "000001"]
+    n_instances = 0
+    for scene in scenes:
+        cams = json.loads((scene / "scene_camera.json").read_text())
+        gts = json.loads((scene / "scene_gt.json").read_text())
+        infos = json.loads((scene / "scene_gt_info.json").read_text())
+        kos = json.loads((scene / "scene_kos.json").read_text())
+        assert list(cams) == list(gts) == list(infos) == list(kos) == ["0", "1"]
+        world_from_obj = {}
+        for im, gt_list in gts.items():
+            K = _mat(cams[im]["cam_K"], (3, 3))
+            assert cams[im]["depth_scale"] == 0.1
+            cam_from_world = np.eye(4)
+            cam_from_world[:3, :3] = _mat(cams[im]["cam_R_w2c"], (3, 3))
+            cam_from_world[:3, 3] = _mat(cams[im]["cam_t_w2c"], (3,)) / 1000.0
+            rgb = cv2.imread(str(scene / "rgb" / f"{int(im):06d}.png"), cv2.IMREAD_UNCHANGED)
+            depth = cv2.imread(str(scene / "depth" / f"{int(im):06d}.png"), cv2.IMREAD_UNCHANGED)
+            assert rgb.shape == (H, W, 3) and rgb.dtype == np.uint8 and depth.dtype == np.uint16
+            assert len(infos[im]) == len(kos[im]) == len(gt_list) >= 2
+            for j, (gt, gi, lab) in enumerate(zip(gt_list, infos[im], kos[im], strict=True)):
+                n_instances += 1
+                R = _mat(gt["cam_R_m2c"], (3, 3))
+                t_mm = _mat(gt["cam_t_m2c"], (3,))
+                np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-9)
+                assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-9)
+                assert 150.0 < np.linalg.norm(t_mm) < 5000.0 and t_mm[2] > 0  # millimetres, in front
+                uvw = K @ t_mm
+                u, v = uvw[:2] / uvw[2]
+                x, y, w, h = gi["bbox_obj"]
+                assert x - 0.5 <= u <= x + w - 0.5 and y - 0.5 <= v <= y + h - 0.5, (u, v, gi["bbox_obj"])
+                assert 0 <= u < W and 0 <= v < H  # foreground centres are in view
+                name = f"{int(im):06d}_{j:06d}.png"
+                visib = cv2.imread(str(scene / "mask_visib" / name), cv2.IMREAD_UNCHANGED) > 0
+                full = cv2.imread(str(scene / "mask" / name), cv2.IMREAD_UNCHANGED) > 0
+                assert int(visib.sum()) == gi["px_count_visib"] and int(full.sum()) == gi["px_count_all"]
+                assert not np.any(visib & ~full)
+                assert gi["visib_fract"] == pytest.approx(visib.sum() / max(full.sum(), 1))
+                if visib.any():
+                    ys, xs = np.nonzero(visib)
+                    assert gi["bbox_visib"] == [
+                        xs.min(),
+                        ys.min(),
+                        xs.max() - xs.min() + 1,
+                        ys.max() - ys.min() + 1,
+                    ]
+                    assert np.all(depth[visib] > 0)
+                    # Depth at visible pixels is the object's, within its bounding sphere.
+                    radius_mm = info[str(gt["obj_id"])]["diameter"]
+                    assert np.all(np.abs(depth[visib] * 0.1 - t_mm[2]) < radius_mm)
+                # KOS labels: parallel to scene_gt, the centre is the projection of t.
+                assert lab["obj_id"] == gt["obj_id"] and lab["uncertainty"] == "fd"
+                np.testing.assert_allclose(lab["kos"]["center_px"], [u, v], atol=1e-9)
+                assert lab["kos"]["distance"] == pytest.approx(np.linalg.norm(t_mm) / 1000.0)
+                L = _mat(lab["information"], (6, 6))
+                np.testing.assert_allclose(L, L.T, rtol=1e-9, atol=1e-9)
+                assert np.linalg.eigvalsh(L).min() > -1e-6 * max(1.0, np.abs(L).max())
+                stds = lab["angle_stds"]
+                assert all(
+                    0 < stds[k] < 2 * math.pi for k in ("azimuth", "elevation", "inplane_x", "inplane_z")
+                )
+                # The scene is static: every camera gives the same world pose of an instance.
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = R, t_mm / 1000.0
+                wfo = inverse(cam_from_world) @ T
+                if j in world_from_obj:
+                    np.testing.assert_allclose(wfo, world_from_obj[j], atol=1e-9)
+                world_from_obj[j] = wfo
+    assert n_instances >= 8
+
+
+def test_generated_dataset_feeds_the_reader_and_the_torch_dataset(rendered):
+    ds = BopDataset(rendered)
+    assert ds.models.names == {1: "mug", 2: "plate"} and ds.models[2].symmetry.is_continuous_z
+    rec = ds[0]
+    assert rec.instances[0].kos is not None and rec.instances[0].information.shape == (6, 6)
+    plate = [i for i in rec.instances if i.name == "plate"][0]
+    assert plate.angle_stds["azimuth"] > plate.angle_stds["raw"]["azimuth"] * 0.99  # symmetry applied
+    torch_ds = BopKosDataset(rendered, arch="kosnet-kp7", input_size=(64, 64), uncertainty="fd")
+    s = torch_ds[1]
+    assert s["keypoints"].shape == (14, 8, 8) and s["azimuth"].shape == (144, 8, 8)
+    assert float(s["keypoints"].max()) > 0.5
+
+
+def test_resume_refuses_other_arguments(rendered):
+    other = RenderConfig(
+        out=rendered, objects=("mug", "plate"), scenes=2, images_per_scene=2, resolution=(W, H), seed=6
+    )
+    with pytest.raises(DataError, match="kosnet_render.json.*different seed"):
+        render_dataset(other, progress=False)
+    objs = RenderConfig(
+        out=rendered, objects=("mug",), scenes=2, images_per_scene=2, resolution=(W, H), seed=5
+    )
+    with pytest.raises(DataError, match="objects.json: expected the objects"):
+        render_dataset(objs, progress=False)
+    same = RenderConfig(
+        out=rendered, objects=("mug", "plate"), scenes=2, images_per_scene=2, resolution=(W, H), seed=5
+    )
+    summary = render_dataset(same, progress=False)
+    assert summary.scenes_skipped == 2 and summary.images_rendered == 0
+
+
+def test_spike_mode_with_a_background_folder(tmp_path):
+    folder = tmp_path / "backgrounds"
+    folder.mkdir()
+    for i, color in enumerate(((255, 0, 0), (0, 0, 255))):
+        cv2.imwrite(str(folder / f"bg{i}.png"), np.full((40, 50, 3), color, np.uint8))
+    out = tmp_path / "spike"
+    config = RenderConfig(
+        out=out,
+        objects=("can",),
+        scenes=1,
+        images_per_scene=1,
+        resolution=(48, 40),
+        uncertainty="spike",
+        backgrounds=folder,
+        ranges=RandomizationRanges(plane_p=0.0, distractors=(0, 0), instances_per_object=(1, 1)),
+    )
+    render_dataset(config, progress=False)
+    doc = json.loads((out / "train" / "kosnet_render.json").read_text())
+    assert doc["backgrounds"]["images"] == 2 and doc["uncertainty"] == "spike"
+    label = json.loads((out / "train" / "000000" / "scene_kos.json").read_text())["0"][0]
+    assert label["information"] is None and label["uncertainty"] == "spike"
+    assert label["angle_stds"]["elevation"] == pytest.approx(math.radians(3.0))
+    assert label["angle_stds"]["azimuth"] > 1.0  # the can's continuous symmetry: uniform azimuth
+    rgb = cv2.imread(str(out / "train" / "000000" / "rgb" / "000000.png"))[..., ::-1]
+    corners = rgb[[0, 0, -1, -1], [0, -1, 0, -1]]
+    assert all(tuple(c) in ((255, 0, 0), (0, 0, 255)) for c in corners)  # the user's background shows
+    with pytest.raises(ValueError, match="fd"):
+        BopKosDataset(out, input_size=(48, 40), uncertainty="fd")[0]
+    assert BopKosDataset(out, input_size=(48, 40), uncertainty="spike")[0]["azimuth"].shape == (72, 5, 6)
+
+
+def _foot(p):
+    v = np.asarray(p.model.mesh.vertices) @ p.world_from_obj[:3, :3].T
+    return float(np.max(np.hypot(v[:, 0], v[:, 1])))
+
+
+def test_randomisation_ranges_and_plausible_arrangements():
+    objs = (load_object("mug"), load_object("plate"), load_object("can"))
+    ranges = RandomizationRanges()
+    for seed in range(6):
+        rng = np.random.default_rng(seed)
+        spec = sample_scene(rng, objs, ranges)
+        fg = [spec.objects[i] for i in spec.foreground]
+        counts = np.bincount([p.object_index for p in fg], minlength=3)
+        assert np.all((counts >= 1) & (counts <= 3))
+        n_distractors = sum(p.kind == "distractor" for p in spec.objects)
+        assert n_distractors <= 10
+        for a, p in enumerate(fg):
+            v = np.asarray(p.model.mesh.vertices) @ p.world_from_obj[:3, :3].T + p.world_from_obj[:3, 3]
+            assert v[:, 2].min() > -1e-9  # nothing below the support plane
+            for q in fg[a + 1 :]:
+                d = np.linalg.norm(p.world_from_obj[:3, 3] - q.world_from_obj[:3, 3])
+                dxy = np.linalg.norm(p.world_from_obj[:2, 3] - q.world_from_obj[:2, 3])
+                assert d >= p.radius_m + q.radius_m - 1e-9 or dxy >= _foot(p) + _foot(q) - 1e-9
+        for p in spec.objects:
+            if p.kind == "distractor":
+                assert all(
+                    np.linalg.norm(p.world_from_obj[:3, 3] - q.world_from_obj[:3, 3])
+                    >= p.radius_m + q.radius_m
+                    for q in fg
+                )
+        resting = [
+            p
+            for p in fg
+            if abs(
+                np.min(
+                    (np.asarray(p.model.mesh.vertices) @ p.world_from_obj[:3, :3].T)[:, 2]
+                    + p.world_from_obj[2, 3]
+                )
+            )
+            < 1e-6
+        ]
+        assert resting  # with resting_p = 0.75 some instance rests on the plane
+        for _ in range(3):
+            cam, world_from_cam = sample_camera(rng, spec, ranges, 128, 96)
+            f_ratio = cam.fx / 128
+            assert ranges.focal_ratio[0] <= f_ratio <= ranges.focal_ratio[1]
+            assert world_from_cam[2, 3] > 0  # above the plane
+            cam_from_world = inverse(world_from_cam)
+            for p in fg:
+                c = cam_from_world[:3, :3] @ p.world_from_obj[:3, 3] + cam_from_world[:3, 3]
+                u, v = cam.project(c[None])[0]
+                assert c[2] > 0 and 0 <= u < 128 and 0 <= v < 96
+    with pytest.raises(ValueError, match="ranges.resting_p"):
+        RandomizationRanges(resting_p=2.0)
+
+
+def test_written_json_has_no_temporary_leftovers(rendered):
+    assert not [p for p in Path(rendered).rglob("*") if p.name.startswith(".")]

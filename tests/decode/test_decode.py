@@ -1,0 +1,134 @@
+"""Decoding: oracle round trips through the real training targets, empty images, schema validity."""
+
+import math
+
+import numpy as np
+import pytest
+
+from kosnet.data.targets import InstanceTarget, TargetConfig, dope_targets, kosnet_targets
+from kosnet.decode import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
+from kosnet.decode.dope import decode_dope
+from kosnet.geometry import CameraIntrinsics, kos_from_pose
+from kosnet.geometry.se3 import local, rotation_angle
+from kosnet.objects import load_object
+from kosnet.schema import parse_detections
+from tests.helpers import look_at_pose
+
+CAM = CameraIntrinsics(160.0, 160.0, 63.5, 63.5, 128, 128)
+OUT_HW = (16, 16)
+
+
+def mug_pose(azimuth_deg=40.0, elevation_deg=25.0, distance=0.5, roll=0.3, shift=(0.02, -0.01)):
+    el, az = math.radians(elevation_deg), math.radians(azimuth_deg)
+    v = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    T = look_at_pose(v, distance, roll)
+    T[:3, 3] += [shift[0], shift[1], 0.0]
+    return T
+
+
+def oracle_maps(objects_and_poses, keypoints=2, stds=None):
+    """Targets rendered from ground truth, stacked object-major like the network's output."""
+    maps = {}
+    by_object = {}
+    for obj, T in objects_and_poses:
+        s = stds or {"elevation": math.radians(4), "azimuth": math.radians(4), "inplane_x": math.radians(4)}
+        by_object.setdefault(obj.name, (obj, []))[1].append(InstanceTarget.from_pose(T, CAM, obj, keypoint_count=keypoints, stds=s))
+    for obj, inst in by_object.values():
+        for k, v in kosnet_targets(inst, OUT_HW, keypoints).items():
+            maps.setdefault(k, []).append(v)
+    return {k: np.concatenate(v) for k, v in maps.items()}, [o for o, _ in by_object.values()]
+
+
+@pytest.mark.parametrize("keypoints", [2, 7])
+@pytest.mark.parametrize("azimuth", [40.0, 200.0, 358.0])
+def test_oracle_round_trip_recovers_the_pose(keypoints, azimuth):
+    mug = load_object("mug")
+    T = mug_pose(azimuth_deg=azimuth)
+    maps, objs = oracle_maps([(mug, T)], keypoints)
+    dets = decode_kosnet(maps, objs, CAM)
+    assert len(dets) == 1
+    d = dets[0]
+    truth = kos_from_pose(T, CAM, mug)
+    stride = 8
+    assert np.linalg.norm(d.center_px - truth.center_px) < 0.5 * stride
+    assert abs(d.radius_px - truth.radius_px) < 0.5 * stride
+    assert d.north_px is not None
+    assert np.linalg.norm(d.north_px - truth.north_px) < 0.5 * stride
+    # Pose within the bin (5 deg) and stride resolution.
+    assert math.degrees(rotation_angle(d.cam_from_object[:3, :3], T[:3, :3])) < 7.5
+    assert np.linalg.norm(d.cam_from_object[:3, 3] - T[:3, 3]) < 0.05
+    parse_detections({"schema": "kos-detections/1", "camera": CAM.to_json(), "detections": [d.to_json()]})
+
+
+def test_gaussian_pose_covariance_covers_the_error():
+    mug = load_object("mug")
+    rng = np.random.default_rng(0)
+    nees = []
+    for _ in range(20):
+        T = mug_pose(azimuth_deg=rng.uniform(0, 360), elevation_deg=rng.uniform(-10, 50), roll=rng.uniform(0, 6))
+        maps, objs = oracle_maps([(mug, T)])
+        dets = decode_kosnet(maps, objs, CAM)
+        assert len(dets) == 1
+        err = local(dets[0].cam_from_object, T)
+        nees.append(float(err @ np.linalg.solve(dets[0].pose_covariance, err)))
+    # Errors come from discretisation, which the decoded spreads must cover (not overconfident).
+    assert np.median(nees) < 20.0
+
+
+def test_two_instances_of_two_objects():
+    mug, plate = load_object("mug"), load_object("plate")
+    poses = [(mug, mug_pose(shift=(-0.12, -0.1), distance=0.9)), (mug, mug_pose(azimuth_deg=120, shift=(0.12, 0.1), distance=0.9)),
+             (plate, mug_pose(azimuth_deg=10, elevation_deg=60, shift=(0.13, -0.12), distance=1.0))]
+    maps, objs = oracle_maps(poses)
+    dets = decode_kosnet(maps, objs, CAM)
+    names = sorted(d.object for d in dets)
+    assert names == ["mug", "mug", "plate"]
+
+
+def test_empty_image_gives_no_detections():
+    zeros = {
+        "keypoints": np.zeros((2, *OUT_HW)), "links": np.zeros((2, *OUT_HW)), "circle": np.zeros((1, *OUT_HW)),
+        "elevation": np.zeros((36, *OUT_HW)), "azimuth": np.zeros((72, *OUT_HW)), "inplane_x": np.zeros((72, *OUT_HW)),
+    }
+    assert decode_kosnet(zeros, [load_object("mug")], CAM) == []
+
+
+def test_symmetric_plate_has_finite_wide_covariance_about_its_axis():
+    plate = load_object("plate")
+    T = mug_pose(elevation_deg=45)
+    flat = {"elevation": math.radians(4), "azimuth": 1e3, "inplane_x": 1e3}
+    maps, objs = oracle_maps([(plate, T)], stds=flat)
+    (d,) = decode_kosnet(maps, objs, CAM)
+    assert np.all(np.isfinite(d.pose_covariance))
+    # The axis direction is still known: rotation error modulo yaw is small.
+    z_est, z_true = d.cam_from_object[:3, 2], T[:3, 2]
+    assert math.degrees(math.acos(np.clip(z_est @ z_true, -1, 1))) < 8.0
+    w = np.linalg.eigvalsh(d.pose_covariance[:3, :3])
+    assert math.sqrt(w.max()) > 1.0  # yaw about the axis is essentially unconstrained
+
+
+def test_mapping_back_to_the_original_camera():
+    original = CameraIntrinsics(400.0, 400.0, 319.5, 239.5, 640, 480)
+    boxed, scale, pad = original.letterboxed(128, 128)
+    mug = load_object("mug")
+    T = mug_pose()
+    truth_orig = kos_from_pose(T, original, mug)
+    inst = InstanceTarget.from_pose(T, boxed, mug, stds={"elevation": 0.07, "azimuth": 0.07, "inplane_x": 0.07})
+    maps = kosnet_targets([inst], OUT_HW)
+    (d,) = decode_kosnet(maps, [mug], boxed)
+    back = to_original_camera(d, scale, pad, original, mug)
+    assert np.linalg.norm(back.center_px - truth_orig.center_px) < 4 / scale
+    assert abs(back.radius_px - truth_orig.radius_px) < 0.5 * 8 / scale  # half a cell of the network input
+    np.testing.assert_allclose(back.cam_from_object[:3, 3], d.cam_from_object[:3, 3], atol=1e-6)
+    T2, C2 = gaussian_pose(back, original, mug)
+    assert np.all(np.linalg.eigvalsh(C2) > 0)
+
+
+def test_dope_oracle_round_trip():
+    mug = load_object("mug")
+    T = mug_pose()
+    inst = InstanceTarget.from_pose(T, CAM, mug, keypoint_count=9)
+    maps = dope_targets([inst], OUT_HW, TargetConfig())
+    (d,) = decode_dope(maps, [mug], CAM)
+    assert np.linalg.norm(d.cam_from_object[:3, 3] - T[:3, 3]) < 0.05
+    assert math.degrees(rotation_angle(d.cam_from_object[:3, :3], T[:3, :3])) < 10.0
