@@ -14,6 +14,7 @@ HEAVY = ("torch", "moderngl", "rerun")
         "import kosnet",
         "import kosnet.geometry, kosnet.objects, kosnet.schema, kosnet.metrics",
         "import kosnet.cli.main",
+        "import fusion, fusion.rerun_viz",
     ],
 )
 def test_import_is_light(statement):

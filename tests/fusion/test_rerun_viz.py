@@ -1,0 +1,63 @@
+"""Rerun logging writes real recordings; read them back and check entities and values."""
+
+import numpy as np
+import pytest
+
+from fusion.rerun_viz import RerunLogger, covariance_ellipsoid, default_blueprint, open_recording
+from kosnet.objects import load_object
+from tests.helpers import default_camera
+from tests.rrd import read_column, read_entities
+
+
+def test_recording_holds_cameras_images_overlays_ellipsoids_histograms_and_mesh(tmp_path):
+    import rerun as rr
+
+    rr.set_strict_mode(True)
+    path = tmp_path / "scene.rrd"
+    cam = default_camera(160, 120, 150.0)
+    log = RerunLogger(open_recording("test", save=path, blueprint=default_blueprint(["cam0"], ["azimuth"])), save=path)
+    log.world_axes()
+    world_from_cam = np.eye(4)
+    world_from_cam[:3, 3] = [0.1, 0.2, -0.5]
+    log.set_frame(0, 0.0)
+    log.camera("cam0", cam, world_from_cam, np.zeros((120, 160, 3), np.uint8))
+    log.beliefs("cam0", {"center": np.random.default_rng(0).random((15, 20))}, (160, 120))
+    log.detection_overlay("cam0", "mug", np.array([80.0, 60.0]), 20.0, np.array([80.0, 40.0]))
+    mug = load_object("mug")
+    log.object_mesh("mug/estimate", mug, np.eye(4))
+    cov = np.diag([0.01, 0.02, 0.5, 1e-4, 4e-4, 9e-4])
+    log.covariance("mug", np.eye(4), cov)
+    log.histogram("azimuth", np.arange(72.0))
+    log.scalar("rotation_deg", 2.5)
+    assert log.close() == path
+    assert path.exists() and not (tmp_path / "scene.rrd.partial").exists()
+
+    entities = read_entities(path)
+    assert "Pinhole:image_from_camera" in entities["/world/cam0"]
+    assert "Transform3D:translation" in entities["/world/cam0"]
+    assert "Image:buffer" in entities["/world/cam0/image"]
+    assert "Image:buffer" in entities["/world/cam0/image/belief_center"]
+    assert "LineStrips2D:strips" in entities["/world/cam0/image/detection/mug/circle"]
+    assert "Mesh3D:vertex_positions" in entities["/world/mug/estimate/mesh"]
+    assert "Ellipsoids3D:half_sizes" in entities["/world/mug/position_cov"]
+    assert "BarChart:values" in entities["/charts/azimuth"]
+    assert "Scalars:scalars" in entities["/errors/rotation_deg"]
+    translation = read_column(path, "/world/cam0", "Transform3D:translation")
+    np.testing.assert_allclose(translation[0][0], [0.1, 0.2, -0.5], atol=1e-6)
+    # 2-sigma position ellipsoid of the translation block: half sizes 2 * [0.01, 0.02, 0.03] m.
+    half = read_column(path, "/world/mug/position_cov", "Ellipsoids3D:half_sizes")[0][0]
+    np.testing.assert_allclose(sorted(half), [0.02, 0.04, 0.06], atol=1e-6)
+
+
+def test_no_save_and_no_spawn_logs_nothing():
+    log = RerunLogger(open_recording("test"))
+    assert not log.enabled
+    log.camera("cam0", default_camera(), np.eye(4))
+    assert log.close() is None
+
+
+def test_covariance_ellipsoid_axes():
+    C = np.array([[4.0, 0, 0], [0, 1.0, 0], [0, 0, 9.0]])
+    half, quat = covariance_ellipsoid(C, n_sigma=1.0)
+    assert sorted(half) == pytest.approx([1.0, 2.0, 3.0])
+    assert np.linalg.norm(quat) == pytest.approx(1.0)

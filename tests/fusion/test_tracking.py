@@ -1,0 +1,232 @@
+"""Tracker: better than per-frame fusion, gaps, ambiguity that resolves, bounded graphs, recovery."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from fusion import Tracker, TrackerConfig, fuse
+from fusion.simulate import simulate_sequence, simulate_view
+from kosnet.errors import KosnetError
+from kosnet.geometry.se3 import exp_se3, inverse, local, rotation_angle
+from kosnet.schema import parse_views, read_sequence
+
+DEG = math.pi / 180.0
+
+
+def _err(X, truth):
+    return rotation_angle(X[:3, :3], truth[:3, :3]) / DEG, float(np.linalg.norm(X[:3, 3] - truth[:3, 3]))
+
+
+def _run(tracker, seq, name="mug"):
+    out = []
+    for frame in seq.frames:
+        est = tracker.update(frame["t"], frame["views"])
+        out.append(est)
+    return out
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    from kosnet.objects import load_object
+
+    return simulate_sequence(
+        load_object("mug"), 150, np.random.default_rng(0), n_cameras=2, gap_frames=((60, 80),)
+    )
+
+
+@pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
+def test_tracking_beats_per_frame_fusion_and_every_frame_has_an_estimate(sequence, motion):
+    out = _run(Tracker(motion=motion), sequence)
+    tr_rot, tr_pos, fr_rot, fr_pos = [], [], [], []
+    for k, (frame, est, truth) in enumerate(zip(sequence.frames, out, sequence.truth, strict=True)):
+        assert list(est) == ["mug"], k  # gaps included
+        assert est["mug"].t == frame["t"]
+        assert len(est["mug"].views) == len(frame["views"])
+        if not frame["views"]:
+            continue
+        r, p = _err(est["mug"].world_from_object, truth["mug"])
+        tr_rot.append(r)
+        tr_pos.append(p)
+        r, p = _err(fuse(parse_views(frame["views"]))["mug"].world_from_object, truth["mug"])
+        fr_rot.append(r)
+        fr_pos.append(p)
+    assert np.median(tr_rot) <= 0.9 * np.median(fr_rot), (np.median(tr_rot), np.median(fr_rot))
+    assert np.median(tr_pos) <= 0.9 * np.median(fr_pos), (np.median(tr_pos), np.median(fr_pos))
+
+
+def test_covariance_grows_across_a_gap_and_shrinks_after(sequence):
+    out = _run(Tracker(motion="constant_velocity"), sequence)
+    sd = np.array([math.sqrt(np.trace(e["mug"].covariance[3:, 3:])) for e in out])
+    gap = sd[60:80]
+    assert np.all(np.diff(gap) > 0.0)
+    assert gap[-1] > 5.0 * sd[59]
+    assert sd[85] < 0.3 * gap[-1]
+    # The prediction stays honest: the truth is inside the grown covariance.
+    nees = []
+    for k in range(60, 80):
+        e = local(out[k]["mug"].world_from_object, sequence.truth[k]["mug"])
+        nees.append(e @ np.linalg.solve(out[k]["mug"].covariance, e))
+    assert np.mean(nees) < 12.0
+    assert all(not v.inlier and v.nll == 0.0 for v in out[70]["mug"].views)
+
+
+def test_hidden_handle_start_is_ambiguous_until_the_handle_appears(mug):
+    seq = simulate_sequence(
+        mug,
+        120,
+        np.random.default_rng(3),
+        gap_frames=(),
+        upright=True,
+        start_yaw_rad=140 * DEG,
+        yaw_rate_rad_s=-40 * DEG,
+        camera_azimuths_rad=(0.0, 40 * DEG),
+    )
+    seen = next(k for k, h in enumerate(seq.hidden) if not all(h))  # first frame a camera sees the handle
+    assert 30 < seen < 60
+    out = _run(Tracker(), seq)
+    covered = []
+    for k in range(5, seen - 2):
+        est = out[k]["mug"]
+        assert est.yaw_posterior.max() < 0.2, k  # the hidden phase is reported as ambiguous
+        D = inverse(est.world_from_object) @ seq.truth[k]["mug"]
+        b = int(round((math.atan2(D[1, 0], D[0, 0]) % (2 * math.pi)) / (5 * DEG))) % 72
+        covered.append(est.yaw_posterior[b] > 0.2 * est.yaw_posterior.max())
+    assert np.mean(covered) > 0.9  # and the truth stays inside what it reports
+    after = [_err(out[k]["mug"].world_from_object, seq.truth[k]["mug"])[0] for k in range(seen + 10, 120)]
+    assert np.median(after) <= 3.0 and max(after) <= 6.0
+    assert min(out[k]["mug"].yaw_posterior.max() for k in range(seen + 10, 120)) > 0.5
+
+
+def test_graph_stays_bounded_over_a_long_sequence(mug):
+    seq = simulate_sequence(mug, 240, np.random.default_rng(4), gap_frames=((100, 110),))
+    for motion in ("random_walk", "constant_velocity"):
+        tracker = Tracker(motion=motion, lag_s=0.5)
+        sizes = []
+        for k, frame in enumerate(seq.frames):
+            tracker.update(frame["t"], frame["views"])
+            if k >= 40:
+                sizes.append((tracker.graph_size()["variables"], tracker.graph_size()["factors"]))
+        sizes = np.array(sizes)
+        per_state = 2 if motion == "constant_velocity" else 1
+        assert sizes[:, 0].max() <= per_state * (0.5 * 30 + 3)
+        assert sizes[:, 1].max() <= 2 * (0.5 * 30 + 3) + 2
+        assert sizes[-50:, 1].max() <= sizes[:50, 1].max() + 2
+
+
+def test_long_loss_restarts_the_track_from_the_next_detection(mug):
+    seq = simulate_sequence(mug, 110, np.random.default_rng(6), gap_frames=((40, 85),), speed_m_s=0.1)
+    tracker = Tracker(motion="constant_velocity")
+    out = _run(tracker, seq)
+    assert tracker.tracks["mug"].restarts == 2  # the first start, and after the 1.5 s loss
+    r, p = _err(out[86]["mug"].world_from_object, seq.truth[86]["mug"])
+    assert r < 8.0 and p < 0.01
+
+
+def test_gross_outlier_frames_are_refused_and_a_moved_object_is_reacquired(mug):
+    rng = np.random.default_rng(7)
+    seq = simulate_sequence(mug, 90, rng, gap_frames=())
+    flip = exp_se3(np.array([0.0, 2.2, 0.8, 0.0, 0.0, 0.0]))  # a 134-degree turn about the centre
+
+    def views_of(k, pose):
+        return [simulate_view(W, [(mug, pose)], rng, pose_prior=False) for W in seq.world_from_camera]
+
+    tracker = Tracker()
+    errs, inliers = [], []
+    for k, (frame, truth) in enumerate(zip(seq.frames, seq.truth, strict=True)):
+        X = truth["mug"]
+        if k == 30:  # both cameras agree on a wrong orientation for one frame
+            views = views_of(k, X @ flip)
+        elif k >= 60:  # the object really is turned over from frame 60 on
+            X = X @ flip
+            views = views_of(k, X)
+        else:
+            views = frame["views"]
+        est = tracker.update(frame["t"], views)["mug"]
+        errs.append(_err(est.world_from_object, X)[0])
+        inliers.append(all(v.inlier for v in est.views))
+    assert max(errs[31:60]) < 8.0  # the outlier frame did not derail the track
+    assert not inliers[30]
+    assert tracker.tracks["mug"].restarts == 2  # the start, and the re-acquisition after the turn
+    assert max(errs[66:]) < 8.0
+
+
+def test_several_objects_and_instances_are_tracked_by_name(mug, can):
+    seq = simulate_sequence(
+        mug,
+        40,
+        np.random.default_rng(8),
+        gap_frames=((20, 25),),
+        companions=((can, (0.2, 0.0, 0.0)), (mug, (-0.2, 0.05, 0.0))),
+    )
+    tracker = Tracker()
+    out = _run(tracker, seq)
+    assert sorted(out[-1]) == ["can", "mug", "mug#2"]
+    assert all(sorted(o) == ["can", "mug", "mug#2"] for o in out[1:])
+    for name in ("can", "mug#2"):
+        truth = seq.truth[-1][name]
+        assert np.linalg.norm(out[-1][name].world_from_object[:3, 3] - truth[:3, 3]) < 0.01
+
+
+def test_time_must_increase_and_views_are_validated(mug):
+    seq = simulate_sequence(mug, 3, np.random.default_rng(9), gap_frames=())
+    tracker = Tracker()
+    tracker.update(0.0, seq.frames[0]["views"])
+    with pytest.raises(KosnetError, match="t: expected a time after the previous frame's 0.0"):
+        tracker.update(0.0, seq.frames[1]["views"])
+    with pytest.raises(KosnetError, match=r"views\[0\]\.detections\[0\]\.score"):
+        tracker.update(
+            0.1,
+            [
+                dict(
+                    seq.frames[1]["views"][0],
+                    detections=[dict(seq.frames[1]["views"][0]["detections"][0], score=2.0)],
+                )
+            ],
+        )
+    for bad in (dict(motion="ballistic"), dict(lag_s=0.0), dict(likelihood="both")):
+        with pytest.raises(KosnetError):
+            Tracker(**bad)
+    with pytest.raises(KosnetError, match="random_walk_m"):
+        TrackerConfig(random_walk_m=-1.0)
+
+
+def test_gaussian_likelihood_tracks_too(mug):
+    seq = simulate_sequence(mug, 40, np.random.default_rng(10), gap_frames=(), pose_prior=True)
+    out = _run(Tracker(likelihood="gaussian"), seq)
+    errs = [
+        _err(o["mug"].world_from_object, t["mug"])[0] for o, t in zip(out[10:], seq.truth[10:], strict=True)
+    ]
+    assert np.median(errs) < 5.0
+
+
+def test_kosnet_track_writes_one_line_per_instance_per_frame_and_names_bad_lines(tmp_path, mug, can):
+    seq = simulate_sequence(
+        mug, 12, np.random.default_rng(11), gap_frames=((4, 6),), companions=((can, (0.2, 0.0, 0.0)),)
+    )
+    good = tmp_path / "seq.jsonl"
+    good.write_text("".join(json.dumps(f) + "\n" for f in seq.frames))
+    assert [f.t for f in read_sequence(good)] == [f["t"] for f in seq.frames]
+    proc = subprocess.run(
+        [sys.executable, "-m", "kosnet", "track", str(good), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 0, proc.stderr
+    docs = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert len(docs) == 2 * 12 and {d["object"] for d in docs} == {"mug", "can"}
+    assert all(d["schema"] == "kos-fused/1" and "t" in d for d in docs)
+    lines = good.read_text().splitlines()
+    lines[2] = lines[2].replace('"azimuth_hist": [', '"azimuth_hist": [-1.0, ', 1)
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text("\n".join(lines) + "\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "kosnet", "track", str(bad)], capture_output=True, text=True, timeout=120
+    )
+    assert proc.returncode == 2
+    assert proc.stderr.strip().count("\n") == 0
+    assert "bad.jsonl: line 3: views[0].detections[0].azimuth_hist" in proc.stderr
