@@ -28,11 +28,13 @@ def progress(items: Iterable[T], *, desc: str, total: int | None = None, unit: s
     """A tqdm progress bar on stderr (silent when stderr is not a terminal and CI is set)."""
     from tqdm import tqdm
 
-    return tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False)
+    # disable=None: a bar on a terminal, nothing in a log file or CI.
+    return tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False, disable=None)
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
-    """Read an image file as (H, W, 3) uint8 RGB, with a one-line error for unreadable files."""
+    """Read a colour image file as (H, W, 3) uint8 RGB (alpha dropped); one-line errors for unreadable,
+    gray, two-channel or non-8-bit files."""
     import cv2
 
     p = Path(path)
@@ -43,11 +45,14 @@ def read_rgb(path: str | Path) -> np.ndarray:
         raise DataError(f"image: cannot read {p} as an image", field="image")
     if img.dtype != np.uint8:
         raise DataError(f"image: {p} has dtype {img.dtype}; expected 8-bit colour", field="image")
-    if img.ndim == 2:
-        img = np.repeat(img[..., None], 3, axis=2)
-    elif img.shape[2] == 4:
-        img = img[..., :3]
-    return np.ascontiguousarray(img[..., ::-1])
+    channels = 1 if img.ndim == 2 else img.shape[2]
+    if channels not in (3, 4):
+        # The networks are trained on colour: a gray image is refused rather than silently replicated.
+        raise DataError(
+            f"image: {p} has {channels} channel(s); expected colour (3 channels, or 4 with alpha, which is dropped)",
+            field="image",
+        )
+    return np.ascontiguousarray(img[..., 2::-1])
 
 
 def parse_color(text: str, field: str) -> tuple[float, float, float]:

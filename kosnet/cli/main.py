@@ -4,8 +4,11 @@ Each sub-command lives in ``kosnet/cli/<name>.py`` (or elsewhere, see ``_COMMAND
 ``add_arguments(parser)`` and ``run(args) -> int``. Modules are imported only when their command runs,
 so ``kosnet --help`` stays fast and ``kosnet fuse`` never imports torch.
 
-Errors: any :class:`~kosnet.errors.KosnetError` (bad input) or ``OSError`` becomes a one-line
-``kosnet <cmd>: error: ...`` on stderr and exit status 2; Ctrl-C exits with 130.
+Errors: any :class:`~kosnet.errors.KosnetError` (bad input), bad arguments (argparse) or ``OSError``
+becomes a one-line ``kosnet <cmd>: error: ...`` on stderr and exit status 2; Ctrl-C exits with 130.
+Any other exception is a bug: one line ``kosnet <cmd>: internal error: ...`` and exit status 1 (with
+``--verbose`` the traceback is logged too). Messages are folded onto one line, whatever the library
+text that they quote (torch, trimesh) looks like.
 """
 
 from __future__ import annotations
@@ -15,11 +18,12 @@ import importlib
 import logging
 import sys
 from collections.abc import Sequence
+from typing import NoReturn
 
 from kosnet import __version__
 from kosnet.errors import KosnetError
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "build_parser", "one_line"]
 
 # name -> (module, one-line help)
 _COMMANDS: dict[str, tuple[str, str]] = {
@@ -44,9 +48,21 @@ def _load(name: str):  # noqa: ANN202
         raise
 
 
+def one_line(text: object) -> str:
+    """``text`` folded onto one line (library messages may span several)."""
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (``--help`` still prints the usage)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
+
+
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The top-level parser; only ``command``'s own arguments are loaded (all names are listed)."""
-    parser = argparse.ArgumentParser(
+    parser = _OneLineParser(
         prog="kosnet",
         description="KOSNet: probabilistic 6D object pose estimation and GTSAM fusion.",
     )
@@ -58,10 +74,6 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
         if name == command:
             _load(name).add_arguments(p)
     return parser
-
-
-class _OneLineParserError(Exception):
-    pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -80,14 +92,25 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 0
         return int(_load(args.command).run(args) or 0)
     except KosnetError as err:
-        print(f"kosnet {command or ''}: error: {err}".replace("  ", " "), file=sys.stderr)
+        print(one_line(f"kosnet {command or ''}: error: {err}".replace("  ", " ")), file=sys.stderr)
         return 2
     except OSError as err:
-        print(f"kosnet {command or ''}: error: {err.strerror or err}: {err.filename or ''}".rstrip(": "), file=sys.stderr)
+        text = f"kosnet {command or ''}: error: {err.strerror or err}: {err.filename or ''}".rstrip(": ")
+        print(one_line(text), file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"kosnet {command or ''}: interrupted", file=sys.stderr)
         return 130
+    except Exception as err:  # noqa: BLE001 - the last line of defence: a bug, reported in one line
+        logging.getLogger("kosnet").info("internal error", exc_info=True)  # shown with -v
+        print(
+            one_line(
+                f"kosnet {command or ''}: internal error (a bug; please report it, -v logs the traceback): "
+                f"{type(err).__name__}: {err}"
+            ),
+            file=sys.stderr,
+        )
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

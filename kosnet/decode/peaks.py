@@ -105,11 +105,16 @@ def find_peaks(
         raise ValueError(f"belief: expected a (h, w) map, found shape {b.shape}")
     local_max = (b == maximum_filter(b, size=2 * nms_cells + 1, mode="constant", cval=-np.inf)) & (b > threshold)
     ys, xs = np.nonzero(local_max)
-    order = np.argsort(-b[ys, xs], kind="stable")[:max_peaks]
-    peaks = []
+    order = np.argsort(-b[ys, xs], kind="stable")
+    peaks: list[Peak] = []
     for i in order:
+        # Greedy suppression: plateaus (a blob centred between cells) give several equal maxima.
+        if any(max(abs(int(xs[i]) - round(p.x)), abs(int(ys[i]) - round(p.y))) <= nms_cells for p in peaks):
+            continue
         mx, my, m = _refine(b, int(ys[i]), int(xs[i]))
         peaks.append(Peak(mx, my, float(b[ys[i], xs[i]]), m))
+        if len(peaks) >= max_peaks:
+            break
     return peaks
 
 

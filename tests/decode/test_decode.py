@@ -132,3 +132,18 @@ def test_dope_oracle_round_trip():
     (d,) = decode_dope(maps, [mug], CAM)
     assert np.linalg.norm(d.cam_from_object[:3, 3] - T[:3, 3]) < 0.05
     assert math.degrees(rotation_angle(d.cam_from_object[:3, :3], T[:3, :3])) < 10.0
+
+
+def test_a_blob_centred_between_cells_is_one_peak():
+    from kosnet.decode.peaks import find_peaks
+
+    mug = load_object("mug")
+    cam = CameraIntrinsics(154.0, 154.0, 63.5, 63.5, 128, 128)  # O exactly between four cells
+    T = np.eye(4)
+    T[2, 3] = 0.6
+    inst = InstanceTarget.from_pose(T, cam, mug, stds={"elevation": 0.07, "azimuth": 0.07, "inplane_x": 0.07})
+    maps = kosnet_targets([inst], OUT_HW)
+    peaks = find_peaks(maps["keypoints"][0])
+    assert len(peaks) == 1
+    assert peaks[0].x == pytest.approx(7.5, abs=1e-6) and peaks[0].y == pytest.approx(7.5, abs=1e-6)
+    assert len(decode_kosnet(maps, [mug], cam)) == 1

@@ -1,0 +1,56 @@
+"""The paper's comparison (Fig. 4) on a held-out synthetic test set: KOSNet against the DOPE baseline.
+
+    kosnet render --out runs/data_test --split test --objects mug,plate --scenes 75 \
+        --images-per-scene 4 --resolution 128x128 --seed 777
+    python examples/paper_comparison.py runs/data_test --out docs/images
+
+Writes ``comparison_add.png`` / ``comparison_adi.png`` (accuracy against the ADD / ADI threshold, one
+curve per object and network, AUC in the legend) and ``comparison.json`` (the numbers of both networks,
+the same as ``kosnet eval --json`` gives for each).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("data", help="BOP test dataset (rendered with seeds never used in training)")
+    parser.add_argument("--weights", default="kosnet-small,dope-small", help="comma-separated weights to compare")
+    parser.add_argument("--out", default="comparison", help="folder for the PNGs and comparison.json")
+    parser.add_argument("--max-images", type=int, default=None)
+    parser.add_argument("--seed", type=int, default=0, help="unused (the test set fixes everything); kept for uniformity")
+    args = parser.parse_args(argv)
+
+    from kosnet.data.bop import BopDataset
+    from kosnet.decode.evaluation import evaluate
+    from kosnet.decode.predictor import Predictor
+    from kosnet.metrics.plots import plot_accuracy_curves
+
+    dataset = BopDataset(args.data)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results, curves = {}, {"add": {}, "adi": {}}
+    for weights in args.weights.split(","):
+        res = evaluate(Predictor(weights), dataset, max_images=args.max_images)
+        results[weights] = res.to_json()
+        for name, r in res.objects.items():
+            curves["add"][f"{name} ({weights})"] = r.add_m
+            curves["adi"][f"{name} ({weights})"] = r.adi_m
+    for metric, errors in curves.items():
+        plot_accuracy_curves(errors, out / f"comparison_{metric}.png", metric=metric.upper())
+    (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
+    for weights, doc in results.items():
+        for name, s in doc["objects"].items():
+            print(f"{weights:<14} {name:<8} AUC ADD {s['auc_add']:.3f}  AUC ADI {s['auc_adi']:.3f}  recall {s['recall']:.3f}  n {s['n']}")
+        cal = doc["calibration"]
+        if cal["n"]:
+            print(f"{weights:<14} azimuth coverage_90 {cal['coverage_90']:.3f}  nll {cal['nll']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

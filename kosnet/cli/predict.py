@@ -1,0 +1,49 @@
+"""``kosnet predict IMAGE --camera CAM.json --object NAME``: one image -> a kos-detections/1 document."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from kosnet.cli._common import print_json, read_rgb
+
+__all__ = ["add_arguments", "run"]
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("image", help="colour image (PNG/JPEG)")
+    p.add_argument("--camera", required=True, metavar="CAM.json", help="intrinsics of the image (a camera object)")
+    p.add_argument("--object", required=True, help="object name (one of the network's objects)")
+    p.add_argument("--weights", default="kosnet-small", help="shipped name (kosnet-small, dope-small) or a .safetensors path")
+    p.add_argument("--precision", choices=("bf16", "fp32"), default="fp32")
+    p.add_argument("--fd-covariance", action="store_true",
+                   help="replace the belief-spread pose covariance with the finite-difference one rendered at the estimate")
+    p.add_argument("--overlay", metavar="OUT.png", help="write the belief maps over the image (paper Fig. 5)")
+    p.add_argument("--out", metavar="OUT.json", help="write the document here (atomically) instead of stdout")
+    p.add_argument("--json", action="store_true", help="print the document as JSON (the default)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from kosnet.decode.overlay import write_overlay
+    from kosnet.decode.predictor import Predictor
+    from kosnet.schema.files import read_camera_file
+    from kosnet.schema.jsonio import write_json_atomic
+
+    camera = read_camera_file(args.camera)
+    image = read_rgb(args.image)
+    predictor = Predictor(args.weights, precision=args.precision)
+    predictor.object_model(args.object)
+    pred = predictor.predict(image, camera, objects=[args.object])
+    view = pred.view
+    if args.fd_covariance:
+        from kosnet.decode.predictor import fd_covariance
+
+        view = fd_covariance(view, image, {o.name: o for o in predictor.objects})
+    doc = view.to_json()
+    if args.overlay:
+        write_overlay(Path(args.overlay), image, pred, predictor)
+    if args.out:
+        write_json_atomic(args.out, doc)
+    else:
+        print_json(doc)
+    return 0

@@ -1,0 +1,191 @@
+"""Evaluation of a network on a BOP dataset: ADD/ADI AUC per object, recall, azimuth calibration.
+
+Detections are matched to ground truth per image and object, greedily by pixel distance between the
+detected and the true projected centre (within half the true bounding-circle radius, at least 8 px).
+An unmatched ground-truth instance counts as a failure (infinite error) in the AUCs and is not
+recalled. Instances with ``visib_fract`` below ``min_visib_fract`` are not evaluated (BOP's rule).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kosnet.decode.predictor import Predictor
+from kosnet.geometry import kos_from_pose
+from kosnet.metrics import add, adi, auc, credible_set_contains, histogram_nll, rotation_error
+from kosnet.objects import ObjectModel
+
+__all__ = ["ObjectResult", "EvalResult", "evaluate", "match_detections"]
+
+
+@dataclass
+class ObjectResult:
+    """Per-object errors (metres, inf = missed) and calibration samples."""
+
+    name: str
+    symmetric: bool
+    add_m: list[float] = field(default_factory=list)
+    adi_m: list[float] = field(default_factory=list)
+    rotation_deg: list[float] = field(default_factory=list)
+    detected: int = 0
+    azimuth_hists: list[np.ndarray] = field(default_factory=list)
+    azimuth_true: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        """``{"auc_add", "auc_adi", "recall", "n"}`` (plus median rotation error of matched instances)."""
+        n = len(self.add_m)
+        rot = [r for r in self.rotation_deg if math.isfinite(r)]
+        return {
+            "auc_add": auc(self.add_m) if n else 0.0,
+            "auc_adi": auc(self.adi_m) if n else 0.0,
+            "recall": self.detected / n if n else 0.0,
+            "n": n,
+            "median_rotation_error_deg": float(np.median(rot)) if rot else None,
+            "metric": "adi" if self.symmetric else "add",
+        }
+
+
+@dataclass
+class EvalResult:
+    """What ``kosnet eval`` prints (``to_json``) and plots."""
+
+    objects: dict[str, ObjectResult]
+    images: int
+    weights: str
+
+    def calibration(self) -> dict[str, Any]:
+        """Azimuth calibration over objects without continuous symmetry: 90% coverage and mean NLL."""
+        hists = [h for r in self.objects.values() if not r.symmetric for h in r.azimuth_hists]
+        truth = [a for r in self.objects.values() if not r.symmetric for a in r.azimuth_true]
+        if not hists:
+            return {"coverage_90": None, "nll": None, "n": 0}
+        H = np.stack(hists)
+        n = H.shape[1]
+        bins = np.floor(np.mod(truth, 2 * math.pi) / (2 * math.pi / n)).astype(int) % n
+        contains = credible_set_contains(H, bins, 0.9)
+        nll = histogram_nll(H, n, np.asarray(truth), True, 0.0, 2 * math.pi)
+        return {"coverage_90": float(np.mean(contains)), "nll": float(np.mean(nll)), "n": len(hists)}
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "objects": {name: r.summary() for name, r in self.objects.items()},
+            "calibration": self.calibration(),
+            "images": self.images,
+            "weights": self.weights,
+        }
+
+
+def match_detections(detections: list[Any], truths: list[tuple[Any, np.ndarray, float]]) -> dict[int, Any]:
+    """Greedy centre-distance matching: truth index -> detection (each used at most once).
+
+    Args:
+        detections: objects with ``center_px`` and ``score``.
+        truths: (instance, true centre (2,), true radius px) per ground-truth instance.
+    """
+    pairs = []
+    for i, (_, c_true, r_true) in enumerate(truths):
+        gate = max(0.5 * r_true, 8.0)
+        for j, det in enumerate(detections):
+            d = float(np.linalg.norm(np.asarray(det.center_px) - c_true))
+            if d <= gate:
+                pairs.append((d, i, j))
+    pairs.sort()
+    used_t, used_d, out = set(), set(), {}
+    for _, i, j in pairs:
+        if i in used_t or j in used_d:
+            continue
+        used_t.add(i)
+        used_d.add(j)
+        out[i] = detections[j]
+    return out
+
+
+def evaluate(
+    predictor: Predictor,
+    dataset: Any,
+    *,
+    min_visib_fract: float = 0.1,
+    max_images: int | None = None,
+    points_per_object: int = 1000,
+    progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None,
+    on_image: Callable[[Any, Any], None] | None = None,
+) -> EvalResult:
+    """Run ``predictor`` over a :class:`kosnet.data.bop.BopDataset` and collect errors.
+
+    Args:
+        predictor: the network.
+        dataset: a BOP dataset (iterable of ``ImageRecord``).
+        min_visib_fract: skip ground truth less visible than this.
+        max_images: evaluate at most this many images.
+        points_per_object: surface samples for ADD / ADI.
+        progress: wraps the image iterator (a tqdm bar in the CLI).
+        on_image: called with (record, prediction) for each image (plots, logging).
+    """
+    names = {o.name for o in predictor.objects}
+    results: dict[str, ObjectResult] = {}
+    points: dict[str, np.ndarray] = {}
+    models: dict[str, ObjectModel] = {o.name: o for o in predictor.objects}
+    records = list(dataset) if max_images is None else [dataset[i] for i in range(min(max_images, len(dataset)))]
+    it = progress(records) if progress else records
+    count = 0
+    for rec in it:
+        count += 1
+        pred = predictor.predict(rec.load_rgb(), rec.camera)
+        if on_image is not None:
+            on_image(rec, pred)
+        by_name: dict[str, list[Any]] = {}
+        for inst in rec.instances:
+            if inst.name not in names:
+                continue
+            if inst.visib_fract is not None and inst.visib_fract < min_visib_fract:
+                continue
+            by_name.setdefault(inst.name, []).append(inst)
+        for name, insts in by_name.items():
+            obj = models[name]
+            res = results.setdefault(name, ObjectResult(name, obj.symmetry.is_symmetric))
+            pts = points.setdefault(name, obj.points(points_per_object))
+            truths = []
+            for inst in insts:
+                kos = inst.kos if inst.kos is not None else kos_from_pose(inst.cam_from_obj, rec.camera, obj)
+                truths.append((inst, np.asarray(kos.center_px), float(kos.radius_px), kos))
+            dets = [d for d in pred.view.detections if d.object == name and d.cam_from_object is not None]
+            matches = match_detections(dets, [t[:3] for t in truths])
+            for i, (inst, _, _, kos) in enumerate(truths):
+                det = matches.get(i)
+                if det is None:
+                    res.add_m.append(math.inf)
+                    res.adi_m.append(math.inf)
+                    res.rotation_deg.append(math.inf)
+                    continue
+                res.detected += 1
+                res.add_m.append(add(det.cam_from_object, inst.cam_from_obj, pts))
+                res.adi_m.append(adi(det.cam_from_object, inst.cam_from_obj, pts))
+                res.rotation_deg.append(
+                    math.degrees(rotation_error(det.cam_from_object[:3, :3], inst.cam_from_obj[:3, :3], obj.symmetry))
+                )
+                if not obj.symmetry.is_continuous_z:
+                    res.azimuth_hists.append(np.asarray(det.azimuth_hist, dtype=np.float64))
+                    res.azimuth_true.append(float(kos.azimuth))
+    return EvalResult(results, count, predictor.weights_name)
+
+
+def write_plots(result: EvalResult, out_dir: str | Path) -> list[Path]:
+    """Precision against ADD (and ADI) threshold per object (paper Fig. 4) as PNGs."""
+    from kosnet.metrics.plots import plot_accuracy_curves
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for metric in ("add", "adi"):
+        errors = {n: getattr(r, f"{metric}_m") for n, r in result.objects.items() if r.add_m}
+        if errors:
+            p = out / f"accuracy_{metric}.png"
+            plot_accuracy_curves(errors, p, metric=metric.upper())
+            paths.append(p)
+    return paths

@@ -1,0 +1,237 @@
+"""Run a trained network on images: weights -> model -> belief maps -> kos-detections/1 documents.
+
+The one place that `kosnet predict`, `kosnet eval`, `kosnet demo` and the examples go through, so that
+they all letterbox, normalise and decode the same way as training did.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from kosnet.decode.dope import DopeDetection, decode_dope
+from kosnet.decode.kos import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
+from kosnet.errors import DataError, WeightsError, field_error
+from kosnet.geometry import CameraIntrinsics, gaussian_histogram, kos_from_pose
+from kosnet.geometry.bins import circular_bins, elevation_bins
+from kosnet.objects import ObjectModel, load_object
+from kosnet.schema import Detection, View
+
+__all__ = ["SHIPPED_WEIGHTS", "Prediction", "Predictor", "resolve_weights", "validate_image", "dope_as_detection", "fd_covariance"]
+
+SHIPPED_WEIGHTS = ("kosnet-small", "dope-small")
+"""Weights that ship inside the package (``kosnet/weights/NAME.safetensors`` + ``NAME.json``)."""
+
+DOPE_NOMINAL_STD_RAD = math.radians(3.0)
+
+
+def resolve_weights(name_or_path: str | Path) -> Path:
+    """A shipped weights name (``kosnet-small``, ``dope-small``) or a path -> the ``.safetensors`` path."""
+    key = str(name_or_path)
+    if key in SHIPPED_WEIGHTS:
+        path = Path(str(resources.files("kosnet") / "weights" / f"{key}.safetensors"))
+        if not path.is_file():
+            raise WeightsError(
+                f"weights: the shipped weights {key!r} are not in this installation ({path} is missing)", field="weights"
+            )
+        return path
+    path = Path(key)
+    if path.is_dir():
+        path = path / "model.safetensors"
+    if not path.is_file():
+        raise WeightsError(
+            f"weights: {key!r} is neither a shipped name ({', '.join(SHIPPED_WEIGHTS)}) nor a .safetensors file",
+            field="weights",
+        )
+    return path
+
+
+def validate_image(image: object, camera: CameraIntrinsics | None = None, field: str = "image") -> np.ndarray:
+    """Check an RGB image: (H, W, 3) uint8 (an alpha channel is dropped); its size must match ``camera``."""
+    if not isinstance(image, np.ndarray):
+        raise field_error(DataError, field, "an (H, W, 3) uint8 array", type(image).__name__)
+    if image.dtype != np.uint8:
+        raise field_error(DataError, field, "dtype uint8 (0..255)", image.dtype)
+    if image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise field_error(DataError, field, "shape (H, W, 3) RGB", image.shape)
+    if image.shape[0] < 8 or image.shape[1] < 8:
+        raise field_error(DataError, field, "at least 8x8 pixels", image.shape[:2])
+    if camera is not None and (image.shape[1], image.shape[0]) != (camera.width, camera.height):
+        raise field_error(DataError, field, f"{camera.width}x{camera.height} (the camera's size)", f"{image.shape[1]}x{image.shape[0]}")
+    return np.ascontiguousarray(image[..., :3])
+
+
+def dope_as_detection(d: DopeDetection, camera: CameraIntrinsics, obj: ObjectModel, bins: tuple[int, int, int]) -> Detection:
+    """A DOPE pose written as a kos-detections/1 detection.
+
+    DOPE outputs a point estimate only. Its histograms are nominal Gaussians of 3 deg around the PnP
+    pose's angles (the paper's spike width), and the centre covariance is the PnP reprojection error;
+    the distribution is therefore not a learned uncertainty, and the docs say so.
+    """
+    kos = kos_from_pose(d.cam_from_object, camera, obj)
+    std = DOPE_NOMINAL_STD_RAD
+    px_var = max(d.reprojection_error_px, 1.0) ** 2
+    det = Detection(
+        object=obj.name,
+        score=float(np.clip(d.score, 0.0, 1.0)),
+        center_px=kos.center_px,
+        center_cov_px2=np.eye(2) * px_var,
+        radius_px=float(kos.radius_px),
+        radius_std_px=max(1.0, 0.05 * float(kos.radius_px)),
+        elevation_hist=gaussian_histogram(elevation_bins(bins[0]), kos.elevation, std) + 1e-6,
+        azimuth_hist=gaussian_histogram(circular_bins(bins[1]), kos.azimuth, std) + 1e-6,
+        inplane_x_hist=gaussian_histogram(circular_bins(bins[2]), kos.inplane_x, std) + 1e-6,
+        north_px=kos.north_px,
+        north_cov_px2=np.eye(2) * px_var,
+    )
+    T, C = gaussian_pose(det, camera, obj)
+    return replace(det, cam_from_object=d.cam_from_object, pose_covariance=C)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One image's network output: the kos-detections/1 view plus the raw maps (network-input frame).
+
+    Attributes:
+        view: the detections in the original image's camera.
+        maps: head -> (C, h, w) float32 belief maps of the letterboxed input.
+        input_camera: intrinsics of the letterboxed network input; ``scale``/``pad`` map it back.
+    """
+
+    view: View
+    maps: dict[str, np.ndarray]
+    input_camera: CameraIntrinsics
+    scale: float
+    pad: tuple[int, int]
+
+
+class Predictor:
+    """A loaded network ready to run on images.
+
+    Args:
+        weights: a shipped name (``kosnet-small``, ``dope-small``) or a ``.safetensors`` path (its
+            ``.json`` sidecar beside it). The sha256 is checked before loading.
+        precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; faster for large inputs and batches on CPUs
+            with AMX/AVX-512, no faster for one 128x128 image). The model runs channels_last, which is
+            about 6x faster than NCHW on these CPUs for batch 1 (``benchmarks/bench_model.py``).
+        decode: decoder thresholds.
+    """
+
+    def __init__(self, weights: str | Path = "kosnet-small", *, precision: str = "fp32", decode: DecodeConfig | None = None) -> None:
+        import torch
+
+        from kosnet.model.weights import load_weights
+
+        if precision not in ("bf16", "fp32"):
+            raise field_error(WeightsError, "precision", "'bf16' or 'fp32'", precision)
+        self.path = resolve_weights(weights)
+        self.weights_name = str(weights)
+        self.model, self.meta = load_weights(self.path)
+        self.model.eval()
+        self.model.to(memory_format=torch.channels_last)
+        self.arch = str(self.meta["arch"])
+        self.objects = [load_object(n) for n in self.meta["objects"]]
+        self.input_size = tuple(int(v) for v in self.meta["input_size"])
+        # DOPE has no angle heads (its sidecar says bins {}); its nominal histograms use the default bins.
+        b = self.meta.get("bins") or {"elevation": 36, "azimuth": 72, "inplane_x": 72}
+        self.bins = (int(b["elevation"]), int(b["azimuth"]), int(b["inplane_x"]))
+        self.precision = precision
+        self.decode_config = decode or DecodeConfig(stride=int(getattr(self.model, "stride", 8)))
+        self._torch = torch
+
+    def object_model(self, name: str) -> ObjectModel:
+        """The model of one of the network's objects."""
+        for obj in self.objects:
+            if obj.name == name:
+                return obj
+        raise field_error(WeightsError, "object", f"one of {[o.name for o in self.objects]} (this network's objects)", name)
+
+    def run_maps(self, images: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
+        """Forward letterboxed (H, W, 3) uint8 images through the network -> per-image head maps."""
+        torch = self._torch
+        x = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).float().div_(255.0)
+        with torch.inference_mode():
+            if self.precision == "bf16":
+                with torch.autocast("cpu", dtype=torch.bfloat16):
+                    out = self.model(x)
+            else:
+                out = self.model(x)
+        heads = [h for h in out if h != "stages"]
+        return [{h: out[h][i].float().numpy() for h in heads} for i in range(len(images))]
+
+    def predict(
+        self,
+        image: np.ndarray,
+        camera: CameraIntrinsics,
+        *,
+        world_from_camera: np.ndarray | None = None,
+        objects: Sequence[str] | None = None,
+    ) -> Prediction:
+        """Detect this network's objects in one image.
+
+        Args:
+            image: (H, W, 3) uint8 RGB of the camera's size.
+            camera: its intrinsics.
+            world_from_camera: the camera's pose (identity by default), copied into the view.
+            objects: keep only these object names (all by default).
+        """
+        from kosnet.data.dataset import letterbox
+
+        image = validate_image(image, camera)
+        if objects is not None:
+            for name in objects:
+                self.object_model(name)
+        boxed, boxed_cam = letterbox(image, camera, self.input_size)
+        _, scale, pad = camera.letterboxed(*self.input_size)
+        maps = self.run_maps([boxed])[0]
+        detections: list[Detection] = []
+        if self.arch == "dope":
+            for d in decode_dope(maps, self.objects, boxed_cam, stride=self.decode_config.stride):
+                obj = self.object_model(d.object)
+                try:
+                    det = dope_as_detection(d, boxed_cam, obj, self.bins)
+                except Exception:  # noqa: BLE001 - an impossible PnP pose is not a detection
+                    continue
+                detections.append(to_original_camera(det, scale, pad, camera, obj))
+        else:
+            for det in decode_kosnet(maps, self.objects, boxed_cam, self.decode_config):
+                detections.append(to_original_camera(det, scale, pad, camera, self.object_model(det.object)))
+        if objects is not None:
+            detections = [d for d in detections if d.object in set(objects)]
+        view = View(
+            camera=camera,
+            world_from_camera=np.eye(4) if world_from_camera is None else np.asarray(world_from_camera, dtype=np.float64),
+            detections=tuple(detections),
+        )
+        return Prediction(view, maps, boxed_cam, scale, pad)
+
+
+def fd_covariance(view: View, image: np.ndarray, objects: dict[str, ObjectModel]) -> View:
+    """Replace each detection's Gaussian pose covariance with the paper's finite-difference one.
+
+    The object is rendered at the detection's MAP pose over the observed image (the image is the
+    background, so camouflage against the real scene counts), and its information matrix comes from
+    :func:`kosnet.uncertainty.pose_information`; the covariance is
+    :func:`kosnet.uncertainty.pose_covariance` of it (the declared symmetry is applied, and a weak prior
+    keeps it finite). Other objects in the scene are not modelled, so occlusion by them is not seen.
+    """
+    from kosnet.render import Renderer, Scene, SceneObject
+    from kosnet.uncertainty import pose_covariance, pose_information
+
+    image = validate_image(image, view.camera)
+    renderer = Renderer(view.camera)
+    out = []
+    for det in view.detections:
+        obj = objects.get(det.object)
+        if obj is None or det.cam_from_object is None:
+            out.append(det)
+            continue
+        scene = Scene(objects=[SceneObject(obj, det.cam_from_object, color=obj.color)], background=image)
+        info = pose_information(renderer, scene, 0)
+        out.append(replace(det, pose_covariance=pose_covariance(info, obj)))
+    return replace(view, detections=tuple(out))

@@ -1,0 +1,423 @@
+"""``train(config, dataset, out_dir)``: the training loop behind ``kosnet train``.
+
+Writes ``OUT/checkpoint.pt`` (resumable state), ``OUT/log.jsonl`` (one line per step),
+``OUT/model.safetensors`` and ``OUT/model.json``. Running it again with the same ``OUT``
+continues from the checkpoint; a run resumed at step k ends with the same weights (to float
+rounding, 1e-5 in tests) as one that never stopped, because the data order is a function of
+(seed, epoch), each sample's augmentation a function of (seed, epoch, index), and every other
+piece of state (weights, BN statistics, Adam, schedule, RNGs) is in the checkpoint.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import math
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import DataLoader, Dataset
+
+from kosnet.errors import DataError, KosnetError, field_error
+from kosnet.model.factory import build
+from kosnet.model.weights import atomic_write, load_weights, save_weights
+from kosnet.train.checkpoint import get_rng_state, load_checkpoint, save_checkpoint, set_rng_state
+from kosnet.train.config import TrainConfig, TrainConfigError
+from kosnet.train.data import ResumableSampler, SeededSamples
+from kosnet.train.distributed import DistInfo, all_reduce_mean, init_distributed
+from kosnet.train.loss import belief_loss, check_batch
+
+__all__ = ["train", "TrainResult", "TrainingError", "RESUME_FIELDS"]
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint.pt"
+WEIGHTS = "model.safetensors"
+LOG = "log.jsonl"
+
+RESUME_FIELDS = (
+    "arch",
+    "model_config",
+    "objects",
+    "batch_size",
+    "seed",
+    "lr",
+    "lr_decay",
+    "lr_decay_every_epochs",
+    "lr_decay_every_steps",
+    "weight_decay",
+    "loss_weights",
+    "precision",
+)
+"""Settings a resumed run must share with its checkpoint (the others, e.g. steps, may change)."""
+
+_WINDOW = 50  # steps averaged for the final metrics
+
+
+class TrainingError(KosnetError):
+    """Training cannot go on (a non-finite loss, a dataset too small for the batch)."""
+
+
+@dataclass
+class TrainResult:
+    """What a call to :func:`train` did.
+
+    Attributes:
+        out_dir: the run folder.
+        step: the step reached (the total).
+        start_step: where this call began (0, or the checkpoint's step when resumed).
+        metrics: the figures written to ``model.json``.
+        model: the trained network (unwrapped from DDP), in train mode.
+        rank: this process's DDP rank (0 in a single process; only rank 0 writes files).
+    """
+
+    out_dir: Path
+    step: int
+    start_step: int
+    metrics: dict[str, Any]
+    model: nn.Module = field(repr=False)
+    rank: int = 0
+
+
+def _unwrap(model: nn.Module) -> nn.Module:
+    return model.module if isinstance(model, nn.parallel.DistributedDataParallel) else model
+
+
+def _build_model(config: TrainConfig) -> nn.Module:
+    model = build(config.arch, config.model_config, config.objects, backbone_weights=config.backbone_weights)
+    if config.init is not None:
+        init_model, meta = load_weights(config.init)
+        for key, ours in (
+            ("arch", config.arch),
+            ("config", config.model_config),
+            ("objects", list(config.objects)),
+        ):
+            if meta[key] != ours:
+                raise field_error(
+                    TrainConfigError, f"init.{key}", f"{ours!r} (this run's setting)", meta[key]
+                )
+        model.load_state_dict(init_model.state_dict())
+    return model
+
+
+def _check_resume(config: TrainConfig, saved: dict[str, Any]) -> None:
+    ours = config.to_json()
+    for key in RESUME_FIELDS:
+        if saved.get(key) != ours[key]:
+            raise TrainConfigError(
+                f"{key}: the checkpoint was trained with {saved.get(key)!r}, "
+                f"this run asks for {ours[key]!r}; "
+                "use the same settings to resume, or a new --out to start a new run",
+                field=key,
+            )
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log lines past ``step`` (written after the last checkpoint of an interrupted run)."""
+    if not path.is_file():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["step"] <= step:
+                kept.append(line)
+        except (json.JSONDecodeError, KeyError, TypeError):
+            break  # a torn last line
+    text = "".join(line + "\n" for line in kept)
+    atomic_write(path, lambda f: f.write(text.encode()))
+
+
+def _remove_leftovers(out: Path) -> list[Path]:
+    """Delete the temporary files of writes that a killed run left (``.checkpoint.pt.*.tmp``, ...).
+
+    Only rank 0 writes into ``out``, and one run owns its ``out``, so any such file is a leftover.
+    """
+    removed = []
+    if not out.is_dir():
+        return removed
+    for name in (CHECKPOINT, WEIGHTS, LOG, "model.json"):
+        for tmp in out.glob(f".{name}.*.tmp"):
+            try:
+                tmp.unlink()
+            except OSError:
+                continue
+            removed.append(tmp)
+    if removed:
+        log.info("removed %d temporary file(s) of an interrupted run in %s", len(removed), out)
+    return removed
+
+
+def _steps_per_epoch(n: int, info: DistInfo, per_rank: int) -> int:
+    per_rank_samples = math.ceil(n / info.world_size)
+    steps = per_rank_samples // per_rank
+    if steps < 1:
+        raise field_error(
+            DataError, "dataset", f"at least {per_rank * info.world_size} samples (one batch per process)", n
+        )
+    return steps
+
+
+def train(
+    config: TrainConfig,
+    dataset: Dataset,
+    out_dir: str | Path,
+    *,
+    train_command: str | list[str] | None = None,
+    data_seeds: Any = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train (or resume training) a network on ``dataset``.
+
+    Args:
+        config: the settings.
+        dataset: a map-style dataset of team-contracts samples (``image`` (3, H, W) RGB in [0, 1],
+            targets at stride 8). For exact resumes its augmentation must be a function of
+            (epoch, index): either it has ``set_epoch(epoch)`` and seeds itself from (seed, epoch,
+            index), like ``BopKosDataset``, or it draws from the python / numpy / torch global
+            RNGs, which are seeded per sample here (:mod:`kosnet.train.data`).
+        out_dir: the run folder; a ``checkpoint.pt`` there is resumed.
+        train_command: recorded in ``model.json``.
+        data_seeds: recorded in ``model.json`` (default: ``dataset.data_seeds`` if it has one).
+        progress: show a tqdm bar (rank 0) with images/s.
+
+    Returns:
+        A :class:`TrainResult`.
+
+    Raises:
+        TrainConfigError: settings that contradict the checkpoint or the ``init`` weights.
+        WeightsError: an unreadable checkpoint or init file.
+        DataError: batches that do not fit the network's heads, or too few samples.
+        TrainingError: a non-finite loss.
+    """
+    out = Path(out_dir)
+    info = init_distributed(config.device)
+    try:
+        return _train(config, dataset, out, info, train_command, data_seeds, progress)
+    finally:
+        if info.owns_group:
+            torch.distributed.destroy_process_group()
+
+
+def _train(config, dataset, out, info, train_command, data_seeds, progress) -> TrainResult:
+    from tqdm import tqdm
+
+    if config.batch_size % info.world_size:
+        raise field_error(
+            TrainConfigError,
+            "batch_size",
+            f"a multiple of the {info.world_size} processes",
+            config.batch_size,
+        )
+    per_rank = config.batch_size // info.world_size
+    steps_per_epoch = _steps_per_epoch(len(dataset), info, per_rank)
+    total = config.steps if config.steps is not None else max(1, round(config.epochs * steps_per_epoch))
+    decay_every = config.lr_decay_every_steps or max(1, round(config.lr_decay_every_epochs * steps_per_epoch))
+
+    # Initial weights: the same on every rank (DDP also broadcasts them from rank 0).
+    random.seed(config.seed)
+    np.random.seed(config.seed)
+    torch.manual_seed(config.seed)
+    ckpt_path = out / CHECKPOINT
+    if info.is_main:
+        _remove_leftovers(out)
+    ckpt = load_checkpoint(ckpt_path) if ckpt_path.is_file() else None
+    if ckpt is not None:
+        _check_resume(config, ckpt["config"])
+        model = build(config.arch, config.model_config, config.objects)
+        model.load_state_dict(ckpt["model"])
+    else:
+        model = _build_model(config)
+    model.to(info.device)
+    if config.channels_last:
+        model.to(memory_format=torch.channels_last)
+    model.train()
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=decay_every, gamma=config.lr_decay)
+    step = 0
+    window: collections.deque = collections.deque(maxlen=_WINDOW)
+    if ckpt is not None:
+        optimizer.load_state_dict(ckpt["optimizer"])
+        scheduler.load_state_dict(ckpt["scheduler"])
+        set_rng_state(ckpt["rng"])
+        step = int(ckpt["step"])
+        window.extend(ckpt.get("metrics", {}).get("window", []))
+        if ckpt.get("world_size", 1) != info.world_size:
+            log.warning(
+                "resuming a %s-process run on %s processes: the data order changes",
+                ckpt.get("world_size", 1),
+                info.world_size,
+            )
+        log.info("resuming %s at step %d", ckpt_path, step)
+    start_step = step
+    ddp_model: nn.Module = model
+    if info.distributed:
+        ddp_model = nn.parallel.DistributedDataParallel(
+            model, device_ids=[info.device.index] if info.device.type == "cuda" else None
+        )
+
+    sampler = ResumableSampler(dataset, info.world_size, info.rank, config.seed)
+    loader = DataLoader(
+        SeededSamples(dataset),
+        batch_size=per_rank,
+        sampler=sampler,
+        drop_last=True,
+        num_workers=config.num_workers,
+        persistent_workers=config.num_workers > 0,
+        pin_memory=info.device.type == "cuda",
+        generator=torch.Generator().manual_seed(config.seed),  # keeps the global RNG untouched
+    )
+    heads = model.heads
+    bf16 = config.precision == "bf16"
+    input_size: list[int] | None = None
+    log_file = None
+    if info.is_main:
+        out.mkdir(parents=True, exist_ok=True)
+        _truncate_log(out / LOG, step)
+        log_file = open(out / LOG, "a")  # noqa: SIM115 (closed in finally)
+    bar = tqdm(
+        total=total * config.batch_size,
+        initial=step * config.batch_size,
+        unit="img",
+        unit_scale=False,
+        disable=not (progress and info.is_main),
+        dynamic_ncols=True,
+        desc="train",
+    )
+
+    def checkpoint() -> None:
+        if not info.is_main:
+            return
+        epoch, position = divmod(step, steps_per_epoch)
+        save_checkpoint(
+            ckpt_path,
+            {
+                "step": step,
+                "epoch": epoch,
+                "position": position,
+                "config": config.to_json(),
+                "world_size": info.world_size,
+                "model": model.state_dict(),
+                "optimizer": optimizer.state_dict(),
+                "scheduler": scheduler.state_dict(),
+                "rng": get_rng_state(),
+                "metrics": {"window": list(window)},
+            },
+        )
+
+    last_saved = step
+    consistent = True
+    throughput: list[float] = []
+    try:
+        tick = time.perf_counter()
+        while step < total:
+            epoch, position = divmod(step, steps_per_epoch)
+            sampler.set_epoch(epoch)
+            sampler.start = position * per_rank
+            for batch in loader:
+                batch = {
+                    k: v.to(info.device, non_blocking=True) for k, v in batch.items() if torch.is_tensor(v)
+                }
+                image = batch["image"]
+                if input_size is None:
+                    input_size = [int(image.shape[-1]), int(image.shape[-2])]
+                if config.channels_last:
+                    image = image.contiguous(memory_format=torch.channels_last)
+                with torch.autocast(info.device.type, dtype=torch.bfloat16, enabled=bf16):
+                    outputs = ddp_model(image)
+                if step == start_step:
+                    check_batch(batch, outputs, heads)
+                loss, per_head = belief_loss(outputs, batch, config.loss_weights)
+                if not torch.isfinite(loss):
+                    raise TrainingError(
+                        f"loss: expected a finite value, found {loss.item()} at step {step} "
+                        "(lower --lr, or check the targets)",
+                        field="loss",
+                    )
+                optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                lr = optimizer.param_groups[0]["lr"]
+                consistent = False  # weights updated but `step` not yet: no checkpoint in between
+                optimizer.step()
+                scheduler.step()
+                step += 1
+                consistent = True
+                values = all_reduce_mean(
+                    torch.stack([loss.detach(), *per_head.values()]).float(), info
+                ).tolist()
+                now = time.perf_counter()
+                images_per_s = config.batch_size / max(now - tick, 1e-9)
+                tick = now
+                throughput.append(images_per_s)
+                window.append(values)
+                if log_file is not None:
+                    record = {
+                        "step": step,
+                        "epoch": step / steps_per_epoch,
+                        "loss": values[0],
+                        "losses": dict(zip(per_head, values[1:], strict=True)),
+                        "lr": lr,
+                        "images_per_s": images_per_s,
+                    }
+                    log_file.write(json.dumps(record) + "\n")
+                    log_file.flush()
+                bar.update(config.batch_size)
+                bar.set_postfix(loss=f"{values[0]:.4g}", refresh=False)
+                if step % config.log_every == 0 or step == total:
+                    log.info(
+                        "step %d/%d loss %.5g lr %.3g %.1f img/s", step, total, values[0], lr, images_per_s
+                    )
+                if step % config.checkpoint_every == 0 or step == total:
+                    checkpoint()
+                    last_saved = step
+                if step >= total:
+                    break
+    except KeyboardInterrupt:
+        if consistent and step != last_saved:
+            checkpoint()
+        log.warning("interrupted at step %d; run the same command again to resume", step)
+        raise
+    finally:
+        bar.close()
+        if log_file is not None:
+            log_file.close()
+
+    metrics = _metrics(window, heads, step, steps_per_epoch, config.batch_size, throughput)
+    if info.is_main:
+        if input_size is None:  # resumed at or past the end: read the size from one sample
+            sample = dataset[0]["image"]
+            input_size = [int(sample.shape[-1]), int(sample.shape[-2])]
+        save_weights(
+            model,
+            out / WEIGHTS,
+            input_size=input_size,
+            train_command=train_command,
+            data_seeds=data_seeds if data_seeds is not None else getattr(dataset, "data_seeds", None),
+            metrics=metrics,
+            extra={"train_config": config.to_json(), "stride": model.stride},
+        )
+    if info.distributed:
+        torch.distributed.barrier()
+    return TrainResult(
+        out_dir=out, step=step, start_step=start_step, metrics=metrics, model=model, rank=info.rank
+    )
+
+
+def _metrics(window, heads, step, steps_per_epoch, batch_size, throughput) -> dict[str, Any]:
+    metrics: dict[str, Any] = {"steps": step, "epochs": step / steps_per_epoch, "images": step * batch_size}
+    if window:
+        rows = list(window)
+        mean = [sum(col) / len(rows) for col in zip(*rows, strict=True)]
+        metrics["final_loss"] = mean[0]
+        if len(mean) == len(heads) + 1:
+            metrics["final_losses"] = dict(zip(heads, mean[1:], strict=True))
+    if len(throughput) > 1:
+        tail = throughput[1:]  # the first step includes warm-up
+        metrics["images_per_s"] = sum(tail) / len(tail)
+    return metrics

@@ -1,0 +1,58 @@
+"""The Predictor: weights -> network -> kos-detections/1, and its errors on bad input."""
+
+import numpy as np
+import pytest
+
+from kosnet.decode.predictor import Predictor, resolve_weights, validate_image
+from kosnet.errors import DataError, WeightsError
+from kosnet.schema import parse_detections
+from tests.helpers import default_camera
+
+
+@pytest.fixture(scope="module")
+def random_weights(tmp_path_factory):
+    import torch
+
+    from kosnet.model import build
+    from kosnet.model.weights import save_weights
+
+    torch.manual_seed(0)
+    model = build("kosnet-kp2", "small", ("mug", "plate"))
+    path = tmp_path_factory.mktemp("w") / "random.safetensors"
+    save_weights(model, path, input_size=(64, 64), train_command="test", data_seeds=[0])
+    return path
+
+
+def test_prediction_is_a_valid_document(random_weights):
+    predictor = Predictor(random_weights, precision="fp32")
+    cam = default_camera(96, 80, 90.0)
+    image = np.random.default_rng(0).integers(0, 255, (80, 96, 3), dtype=np.uint8)
+    pred = predictor.predict(image, cam)
+    doc = pred.view.to_json()
+    view = parse_detections(doc)
+    assert view.camera == cam
+    assert pred.maps["azimuth"].shape == (144, 8, 8)
+    assert pred.input_camera.width == 64
+    for det in view.detections:
+        assert det.object in ("mug", "plate")
+        assert det.azimuth_hist.shape == (72,)
+
+
+def test_bad_images_and_weights_are_rejected(random_weights, tmp_path):
+    cam = default_camera(96, 80, 90.0)
+    with pytest.raises(DataError, match="uint8"):
+        validate_image(np.zeros((80, 96, 3), np.float32), cam)
+    with pytest.raises(DataError, match="shape"):
+        validate_image(np.zeros((80, 96), np.uint8), cam)
+    with pytest.raises(DataError, match="96x80"):
+        validate_image(np.zeros((50, 50, 3), np.uint8), cam)
+    with pytest.raises(WeightsError, match="neither a shipped name"):
+        resolve_weights(tmp_path / "nothing.safetensors")
+    broken = tmp_path / "broken.safetensors"
+    broken.write_bytes(random_weights.read_bytes()[:1000])
+    broken.with_suffix(".json").write_text(random_weights.with_suffix(".json").read_text())
+    with pytest.raises(WeightsError, match="sha256"):
+        Predictor(broken)
+    predictor = Predictor(random_weights)
+    with pytest.raises(WeightsError, match="object"):
+        predictor.object_model("teapot")

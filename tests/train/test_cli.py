@@ -1,0 +1,166 @@
+"""``kosnet train`` arguments and run(), with the BOP dataset replaced by the synthetic one."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import types
+
+import pytest
+
+from kosnet.train import cli
+
+from .synthetic import SyntheticKosDataset
+
+
+@pytest.fixture
+def fake_dataset(monkeypatch):
+    """Stand in for kosnet.data.dataset.BopKosDataset and record how it was called."""
+    calls = []
+
+    def factory(root, split, *, arch, objects, input_size, stride, uncertainty, augment, seed):
+        calls.append(
+            dict(
+                root=root,
+                split=split,
+                arch=arch,
+                objects=objects,
+                input_size=input_size,
+                stride=stride,
+                uncertainty=uncertainty,
+                augment=augment,
+                seed=seed,
+            )
+        )
+        data = SyntheticKosDataset(4, input_size, arch, objects=objects or ("mug",))
+        return data
+
+    try:
+        importlib.import_module("kosnet.data")
+    except ImportError:
+        monkeypatch.setitem(sys.modules, "kosnet.data", types.ModuleType("kosnet.data"))
+    module = types.ModuleType("kosnet.data.dataset")
+    module.BopKosDataset = factory
+    monkeypatch.setitem(sys.modules, "kosnet.data.dataset", module)
+    return calls
+
+
+def _parse(argv):
+    parser = argparse.ArgumentParser(prog="kosnet train")
+    cli.add_arguments(parser)
+    return parser.parse_args(argv)
+
+
+def test_train_command_runs_and_resumes(tmp_path, fake_dataset, capsys):
+    out = tmp_path / "out"
+    argv = [
+        "--data",
+        str(tmp_path / "data"),
+        "--out",
+        str(out),
+        "--arch",
+        "dope",
+        "--steps",
+        "2",
+        "--batch-size",
+        "2",
+        "--input-size",
+        "32x32",
+        "--precision",
+        "fp32",
+        "--no-progress",
+        "--json",
+        "--loss-weight",
+        "beliefs=2",
+        "--uncertainty",
+        "spike",
+    ]
+    assert cli.run(_parse(argv)) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["step"] == 2 and summary["resumed_from"] == 0
+    assert fake_dataset[0] == dict(
+        root=str(tmp_path / "data"),
+        split=None,
+        arch="dope",
+        objects=None,
+        input_size=(32, 32),
+        stride=8,
+        uncertainty="spike",
+        augment=True,
+        seed=0,
+    )
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["arch"] == "dope" and meta["train_config"]["loss_weights"] == {"beliefs": 2.0}
+    assert meta["train_command"].startswith("kosnet")
+    assert meta["data_seeds"] == {
+        "root": str(tmp_path / "data"),
+        "split": None,
+        "render_seed": None,
+        "augment_seed": 0,
+    }
+    argv[argv.index("2")] = "3"
+    assert cli.run(_parse(argv)) == 0
+    assert json.loads(capsys.readouterr().out)["resumed_from"] == 2
+
+
+def test_init_supplies_arch_config_objects_and_size(tmp_path, fake_dataset, capsys):
+    first = [
+        "--data",
+        "d",
+        "--out",
+        str(tmp_path / "a"),
+        "--arch",
+        "kosnet-kp7",
+        "--objects",
+        "can",
+        "--steps",
+        "1",
+        "--batch-size",
+        "2",
+        "--input-size",
+        "32x24",
+        "--no-progress",
+    ]
+    assert cli.run(_parse(first)) == 0
+    second = [
+        "--data",
+        "real",
+        "--out",
+        str(tmp_path / "b"),
+        "--init",
+        str(tmp_path / "a" / "model.safetensors"),
+        "--steps",
+        "1",
+        "--batch-size",
+        "2",
+        "--no-progress",
+    ]
+    assert cli.run(_parse(second)) == 0
+    call = fake_dataset[-1]
+    assert call["arch"] == "kosnet-kp7" and call["objects"] == ("can",) and call["input_size"] == (32, 24)
+    assert "trained kosnet-kp7/small to step 1" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "extra, message",
+    [
+        (["--input-size", "30x30"], "input_size"),
+        (["--loss-weight", "azimuth"], "loss_weight"),
+        (["--init", "missing.safetensors"], "weights"),
+        (["--lr", "-1"], "lr"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, fake_dataset, capsys, extra, message):
+    argv = ["--data", "d", "--out", str(tmp_path / "o"), "--steps", "1", "--no-progress", *extra]
+    assert cli.run(_parse(argv)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("kosnet train: error:") and message in err and "\n" not in err
+
+
+def test_steps_and_epochs_are_exclusive():
+    with pytest.raises(SystemExit):
+        _parse(["--data", "d", "--out", "o", "--steps", "1", "--epochs", "2"])
+    args = _parse(["--data", "d", "--out", "o"])
+    assert cli.config_from_args(args, ("mug",), None).epochs == 60.0
