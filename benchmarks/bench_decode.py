@@ -35,7 +35,11 @@ def run(quick: bool = False) -> list[dict]:
             T = np.eye(4)
             T[:3, :3] = np.stack([x, y, z], 1).T
             T[:3, 3] = [(-0.12 + 0.12 * i) if n > 1 else 0.0, 0.0, 0.6]
-            insts.append(InstanceTarget.from_pose(T, cam, mug, stds={"elevation": 0.07, "azimuth": 0.07, "inplane_x": 0.07}))
+            insts.append(
+                InstanceTarget.from_pose(
+                    T, cam, mug, stds={"elevation": 0.07, "azimuth": 0.07, "inplane_x": 0.07}
+                )
+            )
         maps = kosnet_targets(insts, (16, 16))
         reps = 20 if quick else 100
         times = []
@@ -43,8 +47,15 @@ def run(quick: bool = False) -> list[dict]:
             t = time.perf_counter()
             dets = decode_kosnet(maps, [mug], cam)
             times.append(time.perf_counter() - t)
-        rows.append({"name": "decode_kosnet", "instances": n, "detections": len(dets),
-                     "median_ms": 1000 * statistics.median(times), "p90_ms": 1000 * sorted(times)[int(0.9 * len(times))]})
+        rows.append(
+            {
+                "name": "decode_kosnet",
+                "instances": n,
+                "detections": len(dets),
+                "median_ms": 1000 * statistics.median(times),
+                "p90_ms": 1000 * sorted(times)[int(0.9 * len(times))],
+            }
+        )
     return rows
 
 

@@ -43,8 +43,15 @@ def run(quick: bool = False) -> list[dict]:
         log.close()
         close_s = time.perf_counter() - t
         size = path.stat().st_size
-    return [{"name": "rerun_frame", "frames": frames, "median_ms": 1000 * statistics.median(times),
-             "close_s": close_s, "rrd_bytes_per_frame": size / frames}]
+    return [
+        {
+            "name": "rerun_frame",
+            "frames": frames,
+            "median_ms": 1000 * statistics.median(times),
+            "close_s": close_s,
+            "rrd_bytes_per_frame": size / frames,
+        }
+    ]
 
 
 if __name__ == "__main__":

@@ -18,11 +18,20 @@ from pathlib import Path
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("data", help="BOP test dataset (rendered with seeds never used in training)")
-    parser.add_argument("--weights", default="kosnet-small,dope-small", help="comma-separated weights to compare")
+    parser.add_argument(
+        "data",
+        nargs="?",
+        default=None,
+        help="BOP test dataset rendered with seeds never used in training (default: render a tiny one)",
+    )
+    parser.add_argument(
+        "--weights", default="kosnet-small,dope-small", help="comma-separated weights to compare"
+    )
     parser.add_argument("--out", default="comparison", help="folder for the PNGs and comparison.json")
     parser.add_argument("--max-images", type=int, default=None)
-    parser.add_argument("--seed", type=int, default=0, help="unused (the test set fixes everything); kept for uniformity")
+    parser.add_argument(
+        "--seed", type=int, default=777, help="seed of the tiny test set rendered when DATA is omitted"
+    )
     args = parser.parse_args(argv)
 
     from kosnet.data.bop import BopDataset
@@ -30,7 +39,26 @@ def main(argv: list[str] | None = None) -> int:
     from kosnet.decode.predictor import Predictor
     from kosnet.metrics.plots import plot_accuracy_curves
 
-    dataset = BopDataset(args.data)
+    data = args.data
+    if data is None:
+        import tempfile
+
+        from kosnet.data.generator import RenderConfig, render_dataset
+
+        data = Path(tempfile.mkdtemp(prefix="kosnet_test_"))
+        render_dataset(
+            RenderConfig(
+                out=data,
+                objects=("mug", "plate"),
+                scenes=2,
+                images_per_scene=2,
+                split="test",
+                resolution=(128, 128),
+                seed=args.seed,
+            ),
+            in_process=True,
+        )
+    dataset = BopDataset(data)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, curves = {}, {"add": {}, "adi": {}}
@@ -45,7 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     (out / "comparison.json").write_text(json.dumps(results, indent=2) + "\n")
     for weights, doc in results.items():
         for name, s in doc["objects"].items():
-            print(f"{weights:<14} {name:<8} AUC ADD {s['auc_add']:.3f}  AUC ADI {s['auc_adi']:.3f}  recall {s['recall']:.3f}  n {s['n']}")
+            print(
+                f"{weights:<14} {name:<8} AUC ADD {s['auc_add']:.3f}  AUC ADI {s['auc_adi']:.3f}  recall {s['recall']:.3f}  n {s['n']}"
+            )
         cal = doc["calibration"]
         if cal["n"]:
             print(f"{weights:<14} azimuth coverage_90 {cal['coverage_90']:.3f}  nll {cal['nll']:.3f}")

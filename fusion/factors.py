@@ -153,8 +153,17 @@ def weak_pose_prior(
     angle) it turns a direction without information, such as a symmetric object's yaw, into a
     "uniform-like" marginal instead of an "Indeterminate linear system".
     """
-    sig = np.array([sigma_rot_rad] * 3 + [sigma_m] * 3, dtype=np.float64)
+    sig = _check_sigmas([sigma_rot_rad] * 3 + [sigma_m] * 3, "weak_prior", 6)
     return gtsam.PriorFactorPose3(key, gtsam.Pose3(world_from_object), gtsam.noiseModel.Diagonal.Sigmas(sig))
+
+
+def _check_sigmas(sigmas: Sequence[float] | np.ndarray, field: str, n: int) -> np.ndarray:
+    """Standard deviations for ``noiseModel.Diagonal.Sigmas``: n finite numbers > 0 (GTSAM would
+    accept NaN or 0 and whiten to NaN or inf)."""
+    sig = np.asarray(sigmas, dtype=np.float64).reshape(-1)
+    if sig.shape != (n,) or not np.all(np.isfinite(sig)) or not np.all(sig > 0):
+        raise field_error(KosnetError, f"{field}.sigmas", f"{n} finite standard deviations > 0", sig.tolist())
+    return sig
 
 
 # ---- motion models -----------------------------------------------------------------------------
@@ -167,13 +176,30 @@ def _check_rates(rot: float, trans: float, field: str) -> tuple[float, float]:
     return float(rot), float(trans)
 
 
+def _check_dt(dt_s: float, field: str) -> float:
+    """A finite time step (seconds); steps below 1 us are raised to 1 us (the noise never vanishes)."""
+    if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float, np.floating)) or not math.isfinite(dt_s):
+        raise field_error(KosnetError, f"{field}.dt_s", "a finite time step in seconds", dt_s)
+    return max(float(dt_s), 1e-6)
+
+
+def _finite_covariance(cov: np.ndarray, field: str, dt: float) -> np.ndarray:
+    # A time step so long that the noise overflows (dt^3 for the constant-velocity model) would
+    # reach GTSAM's noise model as inf / NaN, which it accepts silently (PITFALLS).
+    if not np.all(np.isfinite(cov)):
+        raise field_error(KosnetError, f"{field}.dt_s", "a time step whose motion noise is finite", dt)
+    return cov
+
+
 def random_walk_covariance(
     dt_s: float, sigma_rot_rad_per_sqrt_s: float, sigma_m_per_sqrt_s: float
 ) -> np.ndarray:
     """6x6 covariance of a random-walk step over dt: diag(sigma_rot^2, sigma_t^2) * dt."""
     rot, trans = _check_rates(sigma_rot_rad_per_sqrt_s, sigma_m_per_sqrt_s, "random_walk")
-    dt = max(float(dt_s), 1e-6)
-    return np.diag([rot**2] * 3 + [trans**2] * 3) * dt
+    dt = _check_dt(dt_s, "random_walk")
+    with np.errstate(over="ignore", invalid="ignore"):
+        cov = np.diag([rot**2] * 3 + [trans**2] * 3) * dt
+    return _finite_covariance(cov, "random_walk", dt)
 
 
 def random_walk_factor(
@@ -195,14 +221,16 @@ def constant_velocity_covariance(dt_s: float, accel_rot: float, accel_m: float) 
         accel_m: translational acceleration noise density (m / s^(3/2)).
     """
     rot, trans = _check_rates(accel_rot, accel_m, "constant_velocity")
-    dt = max(float(dt_s), 1e-6)
+    dt = _check_dt(dt_s, "constant_velocity")
     q = np.array([rot**2] * 3 + [trans**2] * 3)
     cov = np.zeros((12, 12))
     idx = np.arange(6)
-    cov[idx, idx] = q * dt**3 / 3.0
-    cov[idx, idx + 6] = cov[idx + 6, idx] = q * dt**2 / 2.0
-    cov[idx + 6, idx + 6] = q * dt
-    return cov
+    d = np.float64(dt)  # numpy overflows to inf (caught below) where a Python float raises
+    with np.errstate(over="ignore", invalid="ignore"):
+        cov[idx, idx] = q * d**3 / 3.0
+        cov[idx, idx + 6] = cov[idx + 6, idx] = q * d**2 / 2.0
+        cov[idx + 6, idx + 6] = q * d
+    return _finite_covariance(cov, "constant_velocity", dt)
 
 
 def constant_velocity_error(
@@ -257,5 +285,5 @@ def velocity_prior(key: int, velocity: np.ndarray, sigmas: np.ndarray) -> gtsam.
     return gtsam.PriorFactorVector(
         key,
         np.asarray(velocity, dtype=np.float64),
-        gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64)),
+        gtsam.noiseModel.Diagonal.Sigmas(_check_sigmas(sigmas, "velocity_prior", 6)),
     )

@@ -99,6 +99,11 @@ class FusionConfig:
             raise field_error(KosnetError, "refine_hypotheses", "an integer >= 1", self.refine_hypotheses)
         if int(self.max_iterations) < 1:
             raise field_error(KosnetError, "max_iterations", "an integer >= 1", self.max_iterations)
+        # These become noise-model sigmas and a chi-square gate: NaN, 0 or inf would whiten to NaN.
+        for name in ("weak_prior_rot_rad", "weak_prior_m", "association_gate"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise field_error(KosnetError, name, "a finite number > 0", v)
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +29,7 @@ __all__ = [
     "RerunLogger",
     "covariance_ellipsoid",
     "heatmap_rgba",
+    "default_blueprint",
 ]
 
 
@@ -38,7 +40,9 @@ def add_rerun_args(parser: argparse.ArgumentParser, *, default_save: str | None 
     group.add_argument("--spawn", action="store_true", help="open a Rerun viewer (where one is installed)")
 
 
-def open_recording(app_id: str, *, save: str | Path | None = None, spawn: bool = False, blueprint: Any = None):
+def open_recording(
+    app_id: str, *, save: str | Path | None = None, spawn: bool = False, blueprint: Any = None
+):
     """A ``rr.RecordingStream`` writing to ``save`` and/or a spawned viewer; ``None`` when neither.
 
     The ``.rrd`` file is written under a temporary name and moved into place by
@@ -52,7 +56,10 @@ def open_recording(app_id: str, *, save: str | Path | None = None, spawn: bool =
     if save is not None:
         path = Path(save)
         path.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(str(path) + ".partial", default_blueprint=blueprint)
+        partial = Path(str(path) + ".partial")
+        # A leftover of a killed run: never published, and never appended to.
+        partial.unlink(missing_ok=True)
+        rec.save(str(partial), default_blueprint=blueprint)
     if spawn:
         rec.spawn(default_blueprint=blueprint)
     return rec
@@ -122,7 +129,9 @@ class RerunLogger:
 
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    def camera(self, name: str, camera: Any, world_from_cam: np.ndarray, image: np.ndarray | None = None) -> None:
+    def camera(
+        self, name: str, camera: Any, world_from_cam: np.ndarray, image: np.ndarray | None = None
+    ) -> None:
         """``world/<name>``: Transform3D(world_from_cam) + Pinhole(K), and the image under it."""
         if self.rec is None:
             return
@@ -132,7 +141,9 @@ class RerunLogger:
         self.rec.log(f"world/{name}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
         self.rec.log(
             f"world/{name}",
-            rr.Pinhole(image_from_camera=camera.K, resolution=[camera.width, camera.height], image_plane_distance=0.1),
+            rr.Pinhole(
+                image_from_camera=camera.K, resolution=[camera.width, camera.height], image_plane_distance=0.1
+            ),
         )
         if image is not None:
             self.rec.log(f"world/{name}/image", rr.Image(np.ascontiguousarray(image)))
@@ -177,7 +188,9 @@ class RerunLogger:
         cols = [(255, 40, 40)] + ([(40, 255, 40)] if north_px is not None else [])
         self.rec.log(f"{base}/keypoints", rr.Points2D(pts, colors=cols, radii=3.0))
 
-    def object_mesh(self, path: str, obj: Any, world_from_obj: np.ndarray, color: Sequence[int] = (200, 60, 50)) -> None:
+    def object_mesh(
+        self, path: str, obj: Any, world_from_obj: np.ndarray, color: Sequence[int] = (200, 60, 50)
+    ) -> None:
         """The object's mesh at ``world_from_obj`` under ``world/<path>``."""
         if self.rec is None:
             return
@@ -196,8 +209,38 @@ class RerunLogger:
             ),
         )
 
+    def object_pose(self, path: str, world_from_obj: np.ndarray) -> None:
+        """Move ``world/<path>`` (a mesh logged once with :meth:`object_mesh`) to ``world_from_obj``.
+
+        Over a sequence, log the mesh on the first frame and only the pose afterwards: the viewer
+        draws the same mesh at each frame's transform, and the recording stays small.
+        """
+        if self.rec is None:
+            return
+        import rerun as rr
+
+        T = np.asarray(world_from_obj, dtype=np.float64)
+        self.rec.log(f"world/{path}", rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+
+    def clear(self, path: str) -> None:
+        """Hide ``path`` and everything under it from the current time on (an estimate that is gone).
+
+        ``path`` is a full entity path (``world/mug/per_frame``, ``charts/cam0/azimuth``).
+        """
+        if self.rec is None:
+            return
+        import rerun as rr
+
+        self.rec.log(path, rr.Clear(recursive=True))
+
     def covariance(
-        self, path: str, world_from_obj: np.ndarray, covariance: np.ndarray, *, radius_m: float = 0.05, n_sigma: float = 2.0
+        self,
+        path: str,
+        world_from_obj: np.ndarray,
+        covariance: np.ndarray,
+        *,
+        radius_m: float = 0.05,
+        n_sigma: float = 2.0,
     ) -> None:
         """Position and rotation covariance ellipsoids of a pose (DESIGN section 3 tangent).
 
@@ -216,7 +259,9 @@ class RerunLogger:
         half, quat = covariance_ellipsoid(R @ C[3:, 3:] @ R.T, n_sigma)
         self.rec.log(
             f"world/{path}/position_cov",
-            rr.Ellipsoids3D(half_sizes=[half], centers=[T[:3, 3]], quaternions=[quat], colors=[(80, 160, 255)]),
+            rr.Ellipsoids3D(
+                half_sizes=[half], centers=[T[:3, 3]], quaternions=[quat], colors=[(80, 160, 255)]
+            ),
         )
         half_r, quat_r = covariance_ellipsoid(R @ C[:3, :3] @ R.T, n_sigma)
         self.rec.log(
@@ -266,8 +311,28 @@ class RerunLogger:
         final = Path(self.save)
         partial = Path(str(final) + ".partial")
         if partial.exists():
+            _fsync_file(partial)  # durable before it is published under the final name
             partial.replace(final)
+            _fsync_dir(final.parent)
         return final
+
+
+def _fsync_file(path: Path) -> None:
+    with open(path, "rb") as f:
+        os.fsync(f.fileno())
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass  # not every file system lets a directory be fsynced; the rename has happened
+    finally:
+        os.close(fd)
 
 
 def default_blueprint(camera_names: Sequence[str], chart_paths: Sequence[str] = ()):  # noqa: ANN201

@@ -53,6 +53,9 @@ __all__ = [
     "SyntheticScene",
     "simulate_scene",
     "DEFAULT_CAMERA",
+    "SyntheticSequence",
+    "handle_arc",
+    "simulate_sequence",
 ]
 
 DEFAULT_CAMERA = CameraIntrinsics(600.0, 600.0, 319.5, 239.5, 640, 480)

@@ -111,7 +111,15 @@ class TrackerConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
 
     def __post_init__(self) -> None:
-        for name in ("random_walk_rot_rad", "random_walk_m", "accel_rot_rad", "accel_m", "reinit_after_s"):
+        for name in (
+            "random_walk_rot_rad",
+            "random_walk_m",
+            "accel_rot_rad",
+            "accel_m",
+            "reinit_after_s",
+            "initial_velocity_rot_rad",  # velocity prior sigmas
+            "initial_velocity_m",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise field_error(KosnetError, f"tracker.{name}", "a finite number > 0", v)

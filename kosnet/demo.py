@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,7 +66,9 @@ class DemoView:
     extras: dict[str, Any] = field(default_factory=dict)
 
 
-def look_at(eye_world: np.ndarray, target_world: np.ndarray, up_world: np.ndarray = np.array([0.0, 0.0, 1.0])) -> np.ndarray:
+def look_at(
+    eye_world: np.ndarray, target_world: np.ndarray, up_world: tuple[float, float, float] = (0.0, 0.0, 1.0)
+) -> np.ndarray:
     """world_from_cam of an OpenCV camera at ``eye_world`` looking at ``target_world`` (y points down)."""
     z = np.asarray(target_world, dtype=np.float64) - np.asarray(eye_world, dtype=np.float64)
     z /= np.linalg.norm(z)
@@ -109,26 +110,41 @@ def demo_views(cfg: DemoConfig, obj: ObjectModel) -> tuple[np.ndarray, list[Demo
     views = []
     for i, az_deg in enumerate(cfg.view_azimuths_deg):
         az = yaw + math.radians(az_deg)
-        eye = target + cfg.distance_m * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        eye = target + cfg.distance_m * np.array(
+            [math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)]
+        )
         world_from_cam = look_at(eye, target)
         cam_from_world = inverse(world_from_cam)
         objects = [SceneObject(obj, cam_from_world @ world_from_obj, color=obj.color)]
         objects += [SceneObject(m, cam_from_world @ T, material=mat) for m, mat, T in distractors]
-        scene = Scene(objects=objects, background=background, lights=(DirectionalLight(direction=(-0.4, 0.5, 1.0), intensity=0.9),),
-                      ambient=0.35)
+        scene = Scene(
+            objects=objects,
+            background=background,
+            lights=(DirectionalLight(direction=(-0.4, 0.5, 1.0), intensity=0.9),),
+            ambient=0.35,
+        )
         rgb = renderer.render(scene).rgb
         hidden = abs(((az_deg - 270.0) + 180.0) % 360.0 - 180.0) < 30.0
-        views.append(DemoView(f"cam{i}", camera, world_from_cam, cam_from_world @ world_from_obj, rgb, hidden))
+        views.append(
+            DemoView(f"cam{i}", camera, world_from_cam, cam_from_world @ world_from_obj, rgb, hidden)
+        )
     return world_from_obj, views
 
 
-def pose_errors(world_from_obj_est: np.ndarray, world_from_obj_true: np.ndarray, obj: ObjectModel,
-                points: np.ndarray) -> dict[str, float]:
+def pose_errors(
+    world_from_obj_est: np.ndarray, world_from_obj_true: np.ndarray, obj: ObjectModel, points: np.ndarray
+) -> dict[str, float]:
     """ADD (m), rotation error (deg, symmetry-aware) and translation error (m)."""
     return {
         "add_m": float(add(world_from_obj_est, world_from_obj_true, points)),
-        "rotation_error_deg": float(math.degrees(rotation_error(world_from_obj_est[:3, :3], world_from_obj_true[:3, :3], obj.symmetry))),
-        "translation_error_m": float(translation_error(world_from_obj_est[:3, 3], world_from_obj_true[:3, 3])),
+        "rotation_error_deg": float(
+            math.degrees(
+                rotation_error(world_from_obj_est[:3, :3], world_from_obj_true[:3, :3], obj.symmetry)
+            )
+        ),
+        "translation_error_m": float(
+            translation_error(world_from_obj_est[:3, 3], world_from_obj_true[:3, 3])
+        ),
     }
 
 
@@ -140,21 +156,29 @@ def format_table(summary: dict[str, Any]) -> str:
         if v.get("add_m") is None:
             lines.append(f"{label:<14} {'no detection':>32}")
             continue
-        lines.append(f"{label:<14} {100 * v['add_m']:>9.2f} {v['rotation_error_deg']:>10.2f} {100 * v['translation_error_m']:>11.2f}")
+        lines.append(
+            f"{label:<14} {100 * v['add_m']:>9.2f} {v['rotation_error_deg']:>10.2f} {100 * v['translation_error_m']:>11.2f}"
+        )
     f = summary["fused"]
     if f.get("add_m") is None:
         lines.append(f"{'fused':<14} {'no estimate':>32}")
     else:
-        lines.append(f"{'fused':<14} {100 * f['add_m']:>9.2f} {f['rotation_error_deg']:>10.2f} {100 * f['translation_error_m']:>11.2f}")
+        lines.append(
+            f"{'fused':<14} {100 * f['add_m']:>9.2f} {f['rotation_error_deg']:>10.2f} {100 * f['translation_error_m']:>11.2f}"
+        )
     per_view = [v["add_m"] for v in summary["views"] if v.get("add_m") is not None]
     if per_view and f.get("add_m") is not None:
         med = float(np.median(per_view))
         verdict = "better than" if f["add_m"] < med else "NOT better than"
-        lines.append(f"fused ADD {100 * f['add_m']:.2f} cm is {verdict} the median single view ({100 * med:.2f} cm)")
+        lines.append(
+            f"fused ADD {100 * f['add_m']:.2f} cm is {verdict} the median single view ({100 * med:.2f} cm)"
+        )
     return "\n".join(lines)
 
 
-def run_demo(cfg: DemoConfig, out_dir: str | Path, *, rrd: bool = True, spawn: bool = False) -> dict[str, Any]:
+def run_demo(
+    cfg: DemoConfig, out_dir: str | Path, *, rrd: bool = True, spawn: bool = False
+) -> dict[str, Any]:
     """Render, detect, fuse, report. Writes ``summary.json`` (and ``demo.rrd``) into ``out_dir``."""
     from fusion import fuse
     from fusion.rerun_viz import RerunLogger, default_blueprint, open_recording
@@ -172,21 +196,37 @@ def run_demo(cfg: DemoConfig, out_dir: str | Path, *, rrd: bool = True, spawn: b
     points = obj.points(1000)
     names = [v.name for v in views]
     rrd_path = out / "demo.rrd" if rrd else None
-    log = RerunLogger(open_recording("kosnet_demo", save=rrd_path, spawn=spawn,
-                                     blueprint=default_blueprint(names, ["yaw_posterior"] + [f"{n}/azimuth" for n in names])), save=rrd_path)
+    log = RerunLogger(
+        open_recording(
+            "kosnet_demo",
+            save=rrd_path,
+            spawn=spawn,
+            blueprint=default_blueprint(names, ["yaw_posterior"] + [f"{n}/azimuth" for n in names]),
+        ),
+        save=rrd_path,
+    )
     log.world_axes()
     log.set_frame(0)
     log.object_mesh(f"{cfg.object_name}/truth", obj, world_from_obj, color=(60, 200, 90))
     docs, view_rows = [], []
     for v in views:
-        pred = predictor.predict(v.rgb, v.camera, world_from_camera=v.world_from_cam, objects=[cfg.object_name])
+        pred = predictor.predict(
+            v.rgb, v.camera, world_from_camera=v.world_from_cam, objects=[cfg.object_name]
+        )
         docs.append(pred.view)
         log.camera(v.name, v.camera, v.world_from_cam, v.rgb)
         if "keypoints" in pred.maps:
             size = (v.camera.width, v.camera.height)
-            log.beliefs(v.name, {k: map_to_image(m, pred, size) for k, m in belief_layers(pred.maps).items()}, size)
-        row: dict[str, Any] = {"name": v.name, "handle_hidden": v.handle_hidden, "add_m": None,
-                               "rotation_error_deg": None, "translation_error_m": None}
+            log.beliefs(
+                v.name, {k: map_to_image(m, pred, size) for k, m in belief_layers(pred.maps).items()}, size
+            )
+        row: dict[str, Any] = {
+            "name": v.name,
+            "handle_hidden": v.handle_hidden,
+            "add_m": None,
+            "rotation_error_deg": None,
+            "translation_error_m": None,
+        }
         dets = sorted(pred.view.detections, key=lambda d: -d.score)
         if dets and dets[0].cam_from_object is not None:
             d = dets[0]
@@ -206,8 +246,9 @@ def run_demo(cfg: DemoConfig, out_dir: str | Path, *, rrd: bool = True, spawn: b
     est = estimates.get(cfg.object_name)
     if est is not None:
         fused_row.update(pose_errors(est.world_from_object, world_from_obj, obj, points))
-        fused_row.update({"iterations": est.iterations, "time_s": est.time_s,
-                          "inliers": [vf.inlier for vf in est.views]})
+        fused_row.update(
+            {"iterations": est.iterations, "time_s": est.time_s, "inliers": [vf.inlier for vf in est.views]}
+        )
         log.object_mesh(f"{cfg.object_name}/estimate", obj, est.world_from_object, color=(220, 60, 50))
         log.covariance(cfg.object_name, est.world_from_object, est.covariance, radius_m=obj.bounding_radius)
         log.histogram("yaw_posterior", est.yaw_posterior)

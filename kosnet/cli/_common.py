@@ -29,7 +29,16 @@ def progress(items: Iterable[T], *, desc: str, total: int | None = None, unit: s
     from tqdm import tqdm
 
     # disable=None: a bar on a terminal, nothing in a log file or CI.
-    return tqdm(items, desc=desc, total=total, unit=unit, file=sys.stderr, dynamic_ncols=True, leave=False, disable=None)
+    return tqdm(
+        items,
+        desc=desc,
+        total=total,
+        unit=unit,
+        file=sys.stderr,
+        dynamic_ncols=True,
+        leave=False,
+        disable=None,
+    )
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
@@ -49,7 +58,8 @@ def read_rgb(path: str | Path) -> np.ndarray:
     if channels not in (3, 4):
         # The networks are trained on colour: a gray image is refused rather than silently replicated.
         raise DataError(
-            f"image: {p} has {channels} channel(s); expected colour (3 channels, or 4 with alpha, which is dropped)",
+            f"image: {p} has {channels} channel(s); "
+            "expected colour (3 channels, or 4 with alpha, which is dropped)",
             field="image",
         )
     return np.ascontiguousarray(img[..., 2::-1])
@@ -57,7 +67,7 @@ def read_rgb(path: str | Path) -> np.ndarray:
 
 def parse_color(text: str, field: str) -> tuple[float, float, float]:
     """``"r,g,b"`` with components in [0, 1]."""
-    from kosnet.errors import field_error, KosnetError
+    from kosnet.errors import KosnetError, field_error
 
     try:
         parts = tuple(float(x) for x in text.split(","))

@@ -10,7 +10,9 @@ __all__ = ["add_arguments", "run"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="demo_out", help="folder for summary.json, views.json, fused.json and demo.rrd")
+    p.add_argument(
+        "--out", default="demo_out", help="folder for summary.json, views.json, fused.json and demo.rrd"
+    )
     p.add_argument("--seed", type=int, default=0, help="scene randomisation seed")
     p.add_argument("--weights", default="kosnet-small", help="shipped name or .safetensors path")
     p.add_argument("--views", type=int, default=4, help="number of cameras (2 to 8)")
@@ -27,12 +29,21 @@ def run(args: argparse.Namespace) -> int:
     if not 2 <= args.views <= 8:
         raise KosnetError(f"--views: expected 2 to 8 cameras, found {args.views}", field="views")
     base = DemoConfig().view_azimuths_deg
-    azimuths = base if args.views == len(base) else tuple(10.0 + 360.0 * i / args.views for i in range(args.views - 1)) + (270.0,)
-    cfg = DemoConfig(seed=args.seed, weights=args.weights, likelihood=args.likelihood, view_azimuths_deg=azimuths)
+    azimuths = (
+        base
+        if args.views == len(base)
+        else tuple(10.0 + 360.0 * i / args.views for i in range(args.views - 1)) + (270.0,)
+    )
+    cfg = DemoConfig(
+        seed=args.seed, weights=args.weights, likelihood=args.likelihood, view_azimuths_deg=azimuths
+    )
     summary = run_demo(cfg, args.out, rrd=not args.no_rrd, spawn=args.spawn)
     if args.json:
         print_json(summary)
     else:
         print(format_table(summary))
-        print(f"runtime {summary['runtime_s']:.1f} s; wrote {args.out}/summary.json" + ("" if args.no_rrd else f" and {args.out}/demo.rrd"))
+        print(
+            f"runtime {summary['runtime_s']:.1f} s; wrote {args.out}/summary.json"
+            + ("" if args.no_rrd else f" and {args.out}/demo.rrd")
+        )
     return 0

@@ -11,11 +11,15 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("data", help="BOP dataset folder (or one split folder)")
-    p.add_argument("--split", default=None, help="split folder (test, train_pbr, ...) when DATA holds several")
+    p.add_argument(
+        "--split", default=None, help="split folder (test, train_pbr, ...) when DATA holds several"
+    )
     p.add_argument("--weights", default="kosnet-small", help="shipped name or .safetensors path")
     p.add_argument("--precision", choices=("bf16", "fp32"), default="fp32")
     p.add_argument("--max-images", type=int, default=None, help="evaluate at most this many images")
-    p.add_argument("--min-visib", type=float, default=0.1, help="skip instances less visible than this (BOP: 0.1)")
+    p.add_argument(
+        "--min-visib", type=float, default=0.1, help="skip instances less visible than this (BOP: 0.1)"
+    )
     p.add_argument("--plots", metavar="DIR", help="write precision-vs-threshold and histogram PNGs here")
     p.add_argument("--json", action="store_true", help="print JSON only")
 
@@ -27,9 +31,13 @@ def run(args: argparse.Namespace) -> int:
     from kosnet.errors import KosnetError
 
     if args.max_images is not None and args.max_images < 1:
-        raise KosnetError(f"--max-images: expected a positive integer, found {args.max_images}", field="max_images")
+        raise KosnetError(
+            f"--max-images: expected a positive integer, found {args.max_images}", field="max_images"
+        )
     if not 0.0 <= args.min_visib <= 1.0:
-        raise KosnetError(f"--min-visib: expected a fraction in [0, 1], found {args.min_visib}", field="min_visib")
+        raise KosnetError(
+            f"--min-visib: expected a fraction in [0, 1], found {args.min_visib}", field="min_visib"
+        )
     dataset = BopDataset(args.data, args.split)
     predictor = Predictor(args.weights, precision=args.precision)
     saved = []
@@ -50,8 +58,12 @@ def run(args: argparse.Namespace) -> int:
 
     n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
     result = evaluate(
-        predictor, dataset, min_visib_fract=args.min_visib, max_images=args.max_images,
-        progress=lambda it: progress(it, desc="eval", total=n, unit="img"), on_image=on_image,
+        predictor,
+        dataset,
+        min_visib_fract=args.min_visib,
+        max_images=args.max_images,
+        progress=lambda it: progress(it, desc="eval", total=n, unit="img"),
+        on_image=on_image,
     )
     doc = result.to_json()
     if args.plots:
@@ -61,8 +73,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     print(f"{'object':<10} {'metric':<6} {'AUC ADD':>8} {'AUC ADI':>8} {'recall':>7} {'n':>5}")
     for name, s in doc["objects"].items():
-        print(f"{name:<10} {s['metric']:<6} {s['auc_add']:>8.3f} {s['auc_adi']:>8.3f} {s['recall']:>7.3f} {s['n']:>5}")
+        print(
+            f"{name:<10} {s['metric']:<6} {s['auc_add']:>8.3f} {s['auc_adi']:>8.3f} {s['recall']:>7.3f} {s['n']:>5}"
+        )
     cal = doc["calibration"]
     if cal["n"]:
-        print(f"azimuth calibration: coverage_90 = {cal['coverage_90']:.3f}, nll = {cal['nll']:.3f} (n = {cal['n']})")
+        print(
+            f"azimuth calibration: coverage_90 = {cal['coverage_90']:.3f}, nll = {cal['nll']:.3f} (n = {cal['n']})"
+        )
     return 0

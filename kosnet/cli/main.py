@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import sys
 from collections.abc import Sequence
 from typing import NoReturn
@@ -94,6 +95,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KosnetError as err:
         print(one_line(f"kosnet {command or ''}: error: {err}".replace("  ", " ")), file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # `kosnet ... | head`: the reader went away; exit quietly like other command-line tools.
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keeps the interpreter's final flush quiet
+        except OSError:
+            pass
+        return 0
     except OSError as err:
         text = f"kosnet {command or ''}: error: {err.strerror or err}: {err.filename or ''}".rstrip(": ")
         print(one_line(text), file=sys.stderr)

@@ -12,12 +12,21 @@ __all__ = ["add_arguments", "run"]
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("image", help="colour image (PNG/JPEG)")
-    p.add_argument("--camera", required=True, metavar="CAM.json", help="intrinsics of the image (a camera object)")
+    p.add_argument(
+        "--camera", required=True, metavar="CAM.json", help="intrinsics of the image (a camera object)"
+    )
     p.add_argument("--object", required=True, help="object name (one of the network's objects)")
-    p.add_argument("--weights", default="kosnet-small", help="shipped name (kosnet-small, dope-small) or a .safetensors path")
+    p.add_argument(
+        "--weights",
+        default="kosnet-small",
+        help="shipped name (kosnet-small, dope-small) or a .safetensors path",
+    )
     p.add_argument("--precision", choices=("bf16", "fp32"), default="fp32")
-    p.add_argument("--fd-covariance", action="store_true",
-                   help="replace the belief-spread pose covariance with the finite-difference one rendered at the estimate")
+    p.add_argument(
+        "--fd-covariance",
+        action="store_true",
+        help="replace the belief-spread pose covariance with the finite-difference one rendered at the estimate",
+    )
     p.add_argument("--overlay", metavar="OUT.png", help="write the belief maps over the image (paper Fig. 5)")
     p.add_argument("--out", metavar="OUT.json", help="write the document here (atomically) instead of stdout")
     p.add_argument("--json", action="store_true", help="print the document as JSON (the default)")

@@ -24,6 +24,7 @@ frame (see ``bop_models.align_symmetry_axis`` for real datasets whose symmetry a
 from __future__ import annotations
 
 import logging
+import math
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -58,6 +59,8 @@ DEPTH_SCALE_MM = 0.1
 """Depth PNG unit written by this toolkit: 0.1 mm per step (as BOP's PBR data), up to 6.5535 m."""
 EMPTY_BBOX = (-1, -1, -1, -1)
 _MM = 1000.0
+_MAX_T_MM = 1e7
+"""Translations beyond 10 km are garbage (or not millimetres), and would overflow in squared norms."""
 _RGB_DIRS = ("rgb", "gray")
 _RGB_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 _SCENE_CACHE = 32
@@ -329,9 +332,36 @@ def _floats(value: Any, n: int, where: str) -> np.ndarray:
     return a
 
 
+def _int(value: Any, where: str, *, minimum: int | None = None) -> int:
+    """An integer field (an integral float such as 1.0 is accepted; 1.5, "1" and true are not)."""
+    ok = isinstance(value, int) and not isinstance(value, bool)
+    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+        value, ok = int(value), True
+    if not ok or (minimum is not None and value < minimum):
+        bound = "an integer" if minimum is None else f"an integer >= {minimum}"
+        raise field_error(DataError, where, bound, value)
+    return int(value)
+
+
+def _positive(value: Any, where: str) -> float:
+    """A finite number > 0."""
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    if not number or not math.isfinite(value) or value <= 0:
+        raise field_error(DataError, where, "a finite number > 0", value)
+    return float(value)
+
+
 def _pose_from_bop(R_value: Any, t_value: Any, where: str) -> np.ndarray:
     R = _floats(R_value, 9, f"{where}.cam_R").reshape(3, 3)
-    t = _floats(t_value, 3, f"{where}.cam_t") / _MM
+    t_mm = _floats(t_value, 3, f"{where}.cam_t")
+    if np.abs(t_mm).max() > _MAX_T_MM:
+        raise field_error(
+            DataError,
+            f"{where}.cam_t",
+            f"millimetres within {_MAX_T_MM:g} mm (10 km) of the camera",
+            t_mm.tolist(),
+        )
+    t = t_mm / _MM
     # Published rotations are rounded (8 digits); project them back onto SO(3), refuse real garbage.
     U, _, Vt = np.linalg.svd(R)
     R_ortho = U @ np.diag([1.0, 1.0, float(np.sign(np.linalg.det(U @ Vt)))]) @ Vt
@@ -486,7 +516,7 @@ class BopDataset:
             camera = CameraIntrinsics.from_K(K, width, height)
         except CameraError as err:
             raise DataError(f"{where}.cam_K: {err}", field="cam_K") from None
-        depth_scale = float(cam_doc.get("depth_scale", 1.0))
+        depth_scale = _positive(cam_doc.get("depth_scale", 1.0), f"{where}.depth_scale")
         world_from_camera = np.eye(4)
         if "cam_R_w2c" in cam_doc and "cam_t_w2c" in cam_doc:
             world_from_camera = inverse(
@@ -530,13 +560,22 @@ class BopDataset:
         sizes = set()
         for p in preferred or files:
             doc = read_json(p)
-            if isinstance(doc, dict) and "width" in doc and "height" in doc:
-                sizes.add((int(doc["width"]), int(doc["height"])))
+            if isinstance(doc, dict) and ("width" in doc or "height" in doc):
+                sizes.add(
+                    (
+                        _int(doc.get("width"), f"{p}: width", minimum=1),
+                        _int(doc.get("height"), f"{p}: height", minimum=1),
+                    )
+                )
         return sizes.pop() if len(sizes) == 1 else None
 
     def _size(self, sc: _Scene, sdir: Path, rgb_path: Path, cam_doc: dict[str, Any]) -> tuple[int, int]:
-        if "width" in cam_doc and "height" in cam_doc:
-            return int(cam_doc["width"]), int(cam_doc["height"])
+        if "width" in cam_doc or "height" in cam_doc:
+            where = f"{sdir / 'scene_camera.json'}"
+            return (
+                _int(cam_doc.get("width"), f"{where}: width", minimum=1),
+                _int(cam_doc.get("height"), f"{where}: height", minimum=1),
+            )
         if self._default_size is not None:
             return self._default_size
         if sc.size is None:  # no camera file: every image of a BOP scene has the same size
@@ -582,7 +621,7 @@ class BopDataset:
             for key in ("cam_R_m2c", "cam_t_m2c", "obj_id"):
                 if key not in g:
                     raise DataError(f"{where}: expected key '{key}', found none", field=key)
-            obj_id = int(g["obj_id"])
+            obj_id = _int(g["obj_id"], f"{where}.obj_id")
             if obj_id not in self.models.info:
                 raise DataError(
                     f"{where}.obj_id: expected one of {sorted(self.models.info)}, found {obj_id}",
@@ -620,7 +659,7 @@ class BopDataset:
         if "visib_fract" in entry:
             out["visib_fract"] = float(_floats([entry["visib_fract"]], 1, f"{where}.visib_fract")[0])
         if "px_count_visib" in entry:
-            out["px_count_visib"] = int(entry["px_count_visib"])
+            out["px_count_visib"] = _int(entry["px_count_visib"], f"{where}.px_count_visib", minimum=0)
         return out
 
     @staticmethod
@@ -629,7 +668,7 @@ class BopDataset:
             raise DataError(
                 f"{where}: expected an object with key 'kos', found {type(entry).__name__}", field="kos"
             )
-        if int(entry.get("obj_id", obj_id)) != obj_id:
+        if _int(entry.get("obj_id", obj_id), f"{where}.obj_id") != obj_id:
             raise field_error(
                 DataError, f"{where}.obj_id", f"{obj_id} (as in scene_gt.json)", entry.get("obj_id")
             )
@@ -639,6 +678,12 @@ class BopDataset:
             raise DataError(
                 f"{where}.kos: expected KOSParams fields, found an error: {err}", field="kos"
             ) from None
+        for name in ("center_px", "north_px"):
+            _floats(getattr(kos, name), 2, f"{where}.kos.{name}")
+        for name in ("radius_px", "distance"):
+            _positive(getattr(kos, name), f"{where}.kos.{name}")
+        for name in ("azimuth", "elevation", "inplane_x", "inplane_z"):
+            _floats([getattr(kos, name)], 1, f"{where}.kos.{name}")
         info = entry.get("information")
         information = None if info is None else _floats(info, 36, f"{where}.information").reshape(6, 6)
         stds = entry.get("angle_stds")
@@ -648,6 +693,10 @@ class BopDataset:
             raise field_error(
                 DataError, f"{where}.angle_stds", "an object with azimuth, elevation, inplane_x", stds
             )
+        if stds is not None:
+            for name in ("azimuth", "elevation", "inplane_x", "inplane_z"):
+                if name in stds:
+                    _positive(stds[name], f"{where}.angle_stds.{name}")
         return {
             "kos": kos,
             "information": information,

@@ -292,7 +292,8 @@ class ModelSet(Mapping[int, ObjectModel]):
         if not path.is_file():
             raise DataError(f"{path}: expected the model of obj_id {obj_id}, found no file", field=str(path))
         try:
-            mesh = trimesh.load(path, force="mesh", process=True)
+            # process=False: trimesh's processing would silently drop NaN / infinite vertices.
+            mesh = trimesh.load(path, force="mesh", process=False)
         except Exception as err:  # noqa: BLE001 - trimesh raises many types for bad files
             raise DataError(
                 f"{path}: cannot read the PLY model ({type(err).__name__}: {err})", field=str(path)
@@ -301,6 +302,18 @@ class ModelSet(Mapping[int, ObjectModel]):
             raise DataError(f"{path}: expected a triangle mesh, found none", field=str(path))
         if not np.all(np.isfinite(mesh.vertices)):
             raise DataError(f"{path}: expected finite vertex coordinates, found NaN or inf", field=str(path))
+        faces = np.asarray(mesh.faces)
+        if faces.min() < 0 or faces.max() >= len(mesh.vertices):
+            raise DataError(
+                f"{path}: expected face indices in [0, {len(mesh.vertices)}), found {int(faces.min())}.."
+                f"{int(faces.max())}",
+                field=str(path),
+            )
+        mesh.process()
+        if len(mesh.faces) == 0 or float(mesh.area) <= 0.0:
+            raise DataError(
+                f"{path}: expected a triangle mesh with area, found a degenerate one", field=str(path)
+            )
         mesh = mesh.copy()
         mesh.apply_scale(1.0 / _MM)
         align = self.alignments[obj_id]

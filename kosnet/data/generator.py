@@ -65,7 +65,8 @@ _log = logging.getLogger(__name__)
 
 RENDER_FORMAT = "kosnet-render/1"
 STALE_TMP_S = 600.0
-"""Temporary files in ``models/`` older than this (seconds) are leftovers of a killed run and removed."""
+"""Temporary files of dataset-level writes (``models/``, ``camera.json``, ``kosnet_render.json``) older than
+this (seconds) are leftovers of a killed run and removed; younger ones may belong to a concurrent shard."""
 WORKER_ENV = {
     "LP_NUM_THREADS": "1",
     "OMP_NUM_THREADS": "1",
@@ -339,8 +340,11 @@ def prepare_dataset(config: RenderConfig) -> None:
     out = config.out
     out.mkdir(parents=True, exist_ok=True)
     models = out / "models"
-    if models.is_dir():
-        _remove_stale(models, time.time())
+    now = time.time()
+    # Dataset-level files are shared by every shard: only temporary files old enough to be leftovers go.
+    for folder in (out, models, config.split_dir):
+        if folder.is_dir():
+            _remove_stale(folder, now)
         if (models / "objects.json").is_file():
             names = read_json(models / "objects.json")
             wanted = {str(i + 1): o.name for i, o in enumerate(objects)}
@@ -426,7 +430,7 @@ def render_dataset(
         config: what to render.
         workers: render processes (1: this process, unless ``in_process=False``).
         shard_index, num_shards: render only the scenes with ``scene_id % num_shards == shard_index``.
-        progress: show a tqdm progress bar (stderr), in images.
+        progress: show a tqdm progress bar (stderr, when it is a terminal), in images.
         in_process: render in this process (default: when ``workers == 1``).
 
     Returns:
@@ -450,7 +454,7 @@ def render_dataset(
         total=len(todo) * config.images_per_scene,
         unit="img",
         desc=f"render {config.split}",
-        disable=not progress,
+        disable=None if progress else True,  # None: a bar on a terminal, nothing in a log file
         file=sys.stderr,
         dynamic_ncols=True,
     )

@@ -1,5 +1,19 @@
 """Belief maps -> detections with distributions -> poses (KOSNet), and cuboid keypoints + PnP (DOPE)."""
 
-from kosnet.decode.kos import DecodeConfig, decode_kosnet, gaussian_pose, histogram_mean_std, map_pose, to_original_camera
+from kosnet.decode.kos import (
+    DecodeConfig,
+    decode_kosnet,
+    gaussian_pose,
+    histogram_mean_std,
+    map_pose,
+    to_original_camera,
+)
 
-__all__ = ["DecodeConfig", "decode_kosnet", "gaussian_pose", "histogram_mean_std", "map_pose", "to_original_camera"]
+__all__ = [
+    "DecodeConfig",
+    "decode_kosnet",
+    "gaussian_pose",
+    "histogram_mean_std",
+    "map_pose",
+    "to_original_camera",
+]

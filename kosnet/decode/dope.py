@@ -34,6 +34,7 @@ def decode_dope(
     *,
     stride: int = 8,
     threshold: float = 0.15,
+    corner_threshold: float = 0.05,
     max_detections: int = 8,
 ) -> list[DopeDetection]:
     """Decode DOPE maps: ``beliefs`` (n_obj*9, h, w: 8 corners then the centroid) and ``affinities``
@@ -43,7 +44,6 @@ def decode_dope(
     angle, within the corner's distance), and every centroid with at least 4 corners gets a pose from
     ``cv2.solvePnP`` on the 8 cuboid corners plus the centroid (EPnP, then iterative refinement).
     """
-    n_obj = len(objects)
     beliefs_all = np.asarray(maps["beliefs"])
     aff_all = np.asarray(maps["affinities"])
     out: list[DopeDetection] = []
@@ -56,7 +56,8 @@ def decode_dope(
         cxy = np.array([[c.x, c.y] for c in centroids])
         assigned: list[dict[int, tuple[float, np.ndarray]]] = [{} for _ in centroids]
         for k in range(8):
-            for pk in find_peaks(beliefs[k], threshold=threshold, max_peaks=4 * max_detections, nms_cells=1):
+            # Corners are weaker and more ambiguous than centroids (DOPE itself thresholds them low).
+            for pk in find_peaks(beliefs[k], threshold=corner_threshold, max_peaks=4 * max_detections, nms_cells=1):
                 v = sample_bilinear(aff[2 * k : 2 * k + 2], pk.x, pk.y)
                 to_c = cxy - [pk.x, pk.y]
                 dist = np.linalg.norm(to_c, axis=1)
@@ -68,7 +69,7 @@ def decode_dope(
                 if prev is None or pk.value > prev[0]:
                     assigned[best][k] = (pk.value, np.array([pk.x, pk.y]))
         corners = obj.cuboid_corners()
-        for c, pk, corner_map in zip(cxy, centroids, assigned):
+        for c, pk, corner_map in zip(cxy, centroids, assigned, strict=True):
             if len(corner_map) < 4:
                 continue
             obj_pts = [corners.mean(axis=0)] + [corners[k] for k in sorted(corner_map)]
@@ -79,7 +80,14 @@ def decode_dope(
             if not ok:
                 continue
             ok, rvec, tvec = cv2.solvePnP(
-                obj_arr, img_pts, camera.K, None, rvec, tvec, useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE
+                obj_arr,
+                img_pts,
+                camera.K,
+                None,
+                rvec,
+                tvec,
+                useExtrinsicGuess=True,
+                flags=cv2.SOLVEPNP_ITERATIVE,
             )
             if not ok or not np.all(np.isfinite(tvec)) or tvec[2, 0] <= 0:
                 continue

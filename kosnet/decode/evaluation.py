@@ -131,7 +131,9 @@ def evaluate(
     results: dict[str, ObjectResult] = {}
     points: dict[str, np.ndarray] = {}
     models: dict[str, ObjectModel] = {o.name: o for o in predictor.objects}
-    records = list(dataset) if max_images is None else [dataset[i] for i in range(min(max_images, len(dataset)))]
+    records = (
+        list(dataset) if max_images is None else [dataset[i] for i in range(min(max_images, len(dataset)))]
+    )
     it = progress(records) if progress else records
     count = 0
     for rec in it:
@@ -167,7 +169,9 @@ def evaluate(
                 res.add_m.append(add(det.cam_from_object, inst.cam_from_obj, pts))
                 res.adi_m.append(adi(det.cam_from_object, inst.cam_from_obj, pts))
                 res.rotation_deg.append(
-                    math.degrees(rotation_error(det.cam_from_object[:3, :3], inst.cam_from_obj[:3, :3], obj.symmetry))
+                    math.degrees(
+                        rotation_error(det.cam_from_object[:3, :3], inst.cam_from_obj[:3, :3], obj.symmetry)
+                    )
                 )
                 if not obj.symmetry.is_continuous_z:
                     res.azimuth_hists.append(np.asarray(det.azimuth_hist, dtype=np.float64))

@@ -13,11 +13,17 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from kosnet.decode.peaks import (
+    cell_to_pixel,
+    find_peaks,
+    ideal_blob_covariance,
+    polar_profile,
+    sample_bilinear,
+)
+from kosnet.errors import KosnetError
 from kosnet.geometry import CameraIntrinsics, KOSParams, kos_jacobian, pose_from_kos
 from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
 from kosnet.geometry.kos import ray_rotation
-from kosnet.decode.peaks import cell_to_pixel, find_peaks, ideal_blob_covariance, polar_profile, sample_bilinear
-from kosnet.errors import KosnetError
 from kosnet.objects import ObjectModel
 from kosnet.schema import Detection
 
@@ -136,7 +142,9 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
     """The MAP pose of a detection and the in-plane angle it used (``"z"`` from the north point, or ``"x"``).
 
     The north point wins when its direction is better determined than the in-plane-x histogram:
-    its angular std, north_std / |north - centre|, is below the histogram's std.
+    its angular std, north_std / |north - centre|, is below the histogram's std. For an object with
+    continuous symmetry about z it always wins (when it is off the centre): azimuth and in-plane-x are
+    then free, and only the north point says where the axis points in the image.
     """
     el_bins = elevation_bins(det.elevation_hist.size)
     az_bins = circular_bins(det.azimuth_hist.size)
@@ -150,7 +158,10 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
     if det.north_px is not None and det.north_cov_px2 is not None:
         arm = float(np.linalg.norm(det.north_px - det.center_px))
         north_std = math.sqrt(float(np.max(np.linalg.eigvalsh(det.north_cov_px2))))
-        if arm > 2.0 * north_std and north_std / arm < ip_std:
+        # A symmetric object's in-plane-x histogram is flat by construction (rotation about its axis is
+        # free), so only the north point orients its axis in the image: use it whenever it is off the centre.
+        symmetric = obj.symmetry.is_continuous_z and arm > 0.5
+        if symmetric or (arm > 2.0 * north_std and north_std / arm < ip_std):
             use = "z"
             inplane_z = _inplane_z_from_north(det.center_px, det.north_px, camera)
     params = KOSParams(
@@ -167,7 +178,11 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
 
 
 def gaussian_pose(
-    det: Detection, camera: CameraIntrinsics, obj: ObjectModel, *, prior_rot_std_rad: float = math.pi,
+    det: Detection,
+    camera: CameraIntrinsics,
+    obj: ObjectModel,
+    *,
+    prior_rot_std_rad: float = math.pi,
     prior_trans_std_m: float = 1.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The Gaussian pose approximation of a detection: (cam_from_object, 6x6 covariance).
@@ -183,7 +198,12 @@ def gaussian_pose(
     _, az_std = histogram_mean_std(det.azimuth_hist, True, 0.0, 2 * math.pi)
     _, ip_std = histogram_mean_std(det.inplane_x_hist, True, 0.0, 2 * math.pi)
     rows = [J[0:2], J[2:3], J[3:4], J[4:5]]
-    covs = [det.center_cov_px2, np.array([[det.radius_std_px**2]]), np.array([[az_std**2]]), np.array([[el_std**2]])]
+    covs = [
+        det.center_cov_px2,
+        np.array([[det.radius_std_px**2]]),
+        np.array([[az_std**2]]),
+        np.array([[el_std**2]]),
+    ]
     if use == "z":
         rows.append(J[7:9])
         covs.append(det.north_cov_px2)
@@ -191,16 +211,26 @@ def gaussian_pose(
         rows.append(J[5:6])
         covs.append(np.array([[ip_std**2]]))
     info = np.diag([prior_rot_std_rad**-2] * 3 + [prior_trans_std_m**-2] * 3)
-    for Jr, C in zip(rows, covs):
+    for Jr, C in zip(rows, covs, strict=True):
         info += Jr.T @ np.linalg.solve(C, Jr)
     cov = np.linalg.inv(info)
     return T, 0.5 * (cov + cov.T)
 
 
 def _block(maps: Mapping[str, np.ndarray], head: str, j: int, n_obj: int) -> np.ndarray:
+    if head not in maps:
+        raise KosnetError(
+            f"maps.{head}: expected the head (a KOSNet output), found only {sorted(maps)}",
+            field=f"maps.{head}",
+        )
     vol = np.asarray(maps[head])
     if vol.ndim != 3 or vol.shape[0] % n_obj:
         raise KosnetError(f"maps.{head}: expected (C, h, w) with C a multiple of {n_obj}, found {vol.shape}")
+    if j == 0 and not np.all(np.isfinite(vol)):
+        # A diverged or broken network: its peaks (inf) or their absence (NaN) would mean nothing.
+        raise KosnetError(
+            f"maps.{head}: expected finite belief maps, found NaN or infinity", field=f"maps.{head}"
+        )
     c = vol.shape[0] // n_obj
     return vol[j * c : (j + 1) * c]
 
@@ -237,10 +267,19 @@ def decode_kosnet(
         el_vol = _block(maps, "elevation", j, n_obj)
         az_vol = _block(maps, "azimuth", j, n_obj)
         ip_vol = _block(maps, "inplane_x", j, n_obj)
-        centres = find_peaks(kp[0], threshold=config.center_threshold, max_peaks=config.max_detections,
-                             nms_cells=config.nms_cells)
-        norths = find_peaks(kp[1], threshold=config.north_threshold, max_peaks=4 * config.max_detections,
-                            nms_cells=1) if kp.shape[0] > 1 else []
+        centres = find_peaks(
+            kp[0],
+            threshold=config.center_threshold,
+            max_peaks=config.max_detections,
+            nms_cells=config.nms_cells,
+        )
+        norths = (
+            find_peaks(
+                kp[1], threshold=config.north_threshold, max_peaks=4 * config.max_detections, nms_cells=1
+            )
+            if kp.shape[0] > 1
+            else []
+        )
         for pk in centres:
             center_px = np.array([cell_to_pixel(pk.x, s), cell_to_pixel(pk.y, s)], dtype=np.float64)
             center_cov = _spread_cov(pk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px)
@@ -264,8 +303,13 @@ def decode_kosnet(
                 if score > best:
                     best = score
                     north_px = np.array([cell_to_pixel(nk.x, s), cell_to_pixel(nk.y, s)])
-                    north_cov = _spread_cov(nk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px)
-            hists = [np.clip(sample_bilinear(v, pk.x, pk.y), 0.0, None) + config.hist_floor for v in (el_vol, az_vol, ip_vol)]
+                    north_cov = _spread_cov(
+                        nk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px
+                    )
+            hists = [
+                np.clip(sample_bilinear(v, pk.x, pk.y), 0.0, None) + config.hist_floor
+                for v in (el_vol, az_vol, ip_vol)
+            ]
             det = Detection(
                 object=obj.name,
                 score=float(np.clip(pk.value, 0.0, 1.0)),
@@ -290,13 +334,18 @@ def decode_kosnet(
 
 
 def to_original_camera(
-    det: Detection, scale: float, pad: tuple[int, int], original: CameraIntrinsics, obj: ObjectModel | None = None
+    det: Detection,
+    scale: float,
+    pad: tuple[int, int],
+    original: CameraIntrinsics,
+    obj: ObjectModel | None = None,
 ) -> Detection:
     """Map a detection from the letterboxed network input back to the original image.
 
     Pixels map as u = (u_in - pad + 0.5) / scale - 0.5; covariances scale by 1 / scale^2. The pose does
     not change (both cameras see the same rays), except that it is recomputed when ``obj`` is given.
     """
+
     def px(p: np.ndarray | None) -> np.ndarray | None:
         return None if p is None else (np.asarray(p) - np.asarray(pad) + 0.5) / scale - 0.5
 

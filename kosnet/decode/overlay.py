@@ -33,10 +33,16 @@ def belief_layers(maps: dict[str, np.ndarray], object_index: int = 0) -> dict[st
     """The centre, north and circle maps (h, w) of one object from a KOSNet output."""
     kp = maps["keypoints"]
     k = kp.shape[0] // max(1, maps["circle"].shape[0])
-    return {"center": kp[object_index * k], "north": kp[object_index * k + 1], "circle": maps["circle"][object_index]}
+    return {
+        "center": kp[object_index * k],
+        "north": kp[object_index * k + 1],
+        "circle": maps["circle"][object_index],
+    }
 
 
-def belief_overlay(image: np.ndarray, maps: dict[str, np.ndarray], pred: Any, object_index: int = 0) -> np.ndarray:
+def belief_overlay(
+    image: np.ndarray, maps: dict[str, np.ndarray], pred: Any, object_index: int = 0
+) -> np.ndarray:
     """(H, W, 3) uint8: the image with the centre (red), north (green) and circle (yellow) beliefs blended in.
 
     ``maps`` are the network-input maps of one image; ``pred`` the :class:`~kosnet.decode.predictor.Prediction`
@@ -58,7 +64,9 @@ def belief_overlay(image: np.ndarray, maps: dict[str, np.ndarray], pred: Any, ob
     return img
 
 
-def write_overlay(path: Path, image: np.ndarray, pred: Any, predictor: Any, truth_angles: dict[str, float] | None = None) -> None:
+def write_overlay(
+    path: Path, image: np.ndarray, pred: Any, predictor: Any, truth_angles: dict[str, float] | None = None
+) -> None:
     """Write the overlay and, for the strongest detection, its three angle histograms as one PNG."""
     import matplotlib
 
@@ -76,14 +84,21 @@ def write_overlay(path: Path, image: np.ndarray, pred: Any, predictor: Any, trut
     if dets:
         d = dets[0]
         for i, (name, hist, lo, hi) in enumerate(
-            [("elevation", d.elevation_hist, -90, 90), ("azimuth", d.azimuth_hist, 0, 360), ("inplane_x", d.inplane_x_hist, 0, 360)]
+            [
+                ("elevation", d.elevation_hist, -90, 90),
+                ("azimuth", d.azimuth_hist, 0, 360),
+                ("inplane_x", d.inplane_x_hist, 0, 360),
+            ]
         ):
             a = fig.add_axes([0.52, 0.72 - 0.3 * i, 0.45, 0.22])
             h = np.asarray(hist, dtype=np.float64)
             centres = lo + (np.arange(h.size) + 0.5) * (hi - lo) / h.size
             a.bar(centres, h / max(h.max(), 1e-12), width=(hi - lo) / h.size, color="tab:red")
             if truth_angles and name in truth_angles:
-                a.axvline(math.degrees(truth_angles[name]) % 360 if hi == 360 else math.degrees(truth_angles[name]), color="tab:blue")
+                a.axvline(
+                    math.degrees(truth_angles[name]) % 360 if hi == 360 else math.degrees(truth_angles[name]),
+                    color="tab:blue",
+                )
             a.set_xlim(lo, hi)
             a.set_yticks([])
             a.set_title(f"{name} (deg)", fontsize=8)

@@ -52,15 +52,23 @@ def _centroid(belief: np.ndarray, iy: int, ix: int) -> tuple[float, float, np.nd
     mx = float((patch * xs).sum() / total)
     my = float((patch * ys).sum() / total)
     dx, dy = xs - mx, ys - my
-    m = np.array(
-        [[(patch * dx * dx).sum(), (patch * dx * dy).sum()], [(patch * dx * dy).sum(), (patch * dy * dy).sum()]]
-    ) / total
+    m = (
+        np.array(
+            [
+                [(patch * dx * dx).sum(), (patch * dx * dy).sum()],
+                [(patch * dx * dy).sum(), (patch * dy * dy).sum()],
+            ]
+        )
+        / total
+    )
     return mx, my, m
 
 
 # Design matrix of a quadratic in (dx, dy) over the 3x3 neighbourhood: [1, x, y, x^2, x y, y^2].
 _DX, _DY = np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0])
-_A = np.stack([np.ones(9), _DX.ravel(), _DY.ravel(), _DX.ravel() ** 2, (_DX * _DY).ravel(), _DY.ravel() ** 2], axis=1)
+_A = np.stack(
+    [np.ones(9), _DX.ravel(), _DY.ravel(), _DX.ravel() ** 2, (_DX * _DY).ravel(), _DY.ravel() ** 2], axis=1
+)
 _A_PINV = np.linalg.pinv(_A)
 
 
@@ -103,7 +111,9 @@ def find_peaks(
     b = np.nan_to_num(np.asarray(belief, dtype=np.float64), nan=0.0, posinf=1.0, neginf=0.0)
     if b.ndim != 2:
         raise ValueError(f"belief: expected a (h, w) map, found shape {b.shape}")
-    local_max = (b == maximum_filter(b, size=2 * nms_cells + 1, mode="constant", cval=-np.inf)) & (b > threshold)
+    local_max = (b == maximum_filter(b, size=2 * nms_cells + 1, mode="constant", cval=-np.inf)) & (
+        b > threshold
+    )
     ys, xs = np.nonzero(local_max)
     order = np.argsort(-b[ys, xs], kind="stable")
     peaks: list[Peak] = []
@@ -139,12 +149,16 @@ def sample_bilinear(volume: np.ndarray, x: float, y: float) -> np.ndarray:
     return out[0] if squeeze else out
 
 
-def polar_profile(belief: np.ndarray, x: float, y: float, radii: np.ndarray, n_angles: int = 32) -> np.ndarray:
+def polar_profile(
+    belief: np.ndarray, x: float, y: float, radii: np.ndarray, n_angles: int = 32
+) -> np.ndarray:
     """Median over angles of ``belief`` sampled on circles of the given radii (cells) around (x, y)."""
     th = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)
     rr, tt = np.meshgrid(radii, th, indexing="ij")
     coords = np.stack([y + rr * np.sin(tt), x + rr * np.cos(tt)])
-    vals = map_coordinates(np.asarray(belief, dtype=np.float64), coords.reshape(2, -1), order=1, mode="constant", cval=0.0)
+    vals = map_coordinates(
+        np.asarray(belief, dtype=np.float64), coords.reshape(2, -1), order=1, mode="constant", cval=0.0
+    )
     return np.median(vals.reshape(rr.shape), axis=1)
 
 

@@ -22,7 +22,15 @@ from kosnet.geometry.bins import circular_bins, elevation_bins
 from kosnet.objects import ObjectModel, load_object
 from kosnet.schema import Detection, View
 
-__all__ = ["SHIPPED_WEIGHTS", "Prediction", "Predictor", "resolve_weights", "validate_image", "dope_as_detection", "fd_covariance"]
+__all__ = [
+    "SHIPPED_WEIGHTS",
+    "Prediction",
+    "Predictor",
+    "resolve_weights",
+    "validate_image",
+    "dope_as_detection",
+    "fd_covariance",
+]
 
 SHIPPED_WEIGHTS = ("kosnet-small", "dope-small")
 """Weights that ship inside the package (``kosnet/weights/NAME.safetensors`` + ``NAME.json``)."""
@@ -37,7 +45,8 @@ def resolve_weights(name_or_path: str | Path) -> Path:
         path = Path(str(resources.files("kosnet") / "weights" / f"{key}.safetensors"))
         if not path.is_file():
             raise WeightsError(
-                f"weights: the shipped weights {key!r} are not in this installation ({path} is missing)", field="weights"
+                f"weights: the shipped weights {key!r} are not in this installation ({path} is missing)",
+                field="weights",
             )
         return path
     path = Path(key)
@@ -62,11 +71,18 @@ def validate_image(image: object, camera: CameraIntrinsics | None = None, field:
     if image.shape[0] < 8 or image.shape[1] < 8:
         raise field_error(DataError, field, "at least 8x8 pixels", image.shape[:2])
     if camera is not None and (image.shape[1], image.shape[0]) != (camera.width, camera.height):
-        raise field_error(DataError, field, f"{camera.width}x{camera.height} (the camera's size)", f"{image.shape[1]}x{image.shape[0]}")
+        raise field_error(
+            DataError,
+            field,
+            f"{camera.width}x{camera.height} (the camera's size)",
+            f"{image.shape[1]}x{image.shape[0]}",
+        )
     return np.ascontiguousarray(image[..., :3])
 
 
-def dope_as_detection(d: DopeDetection, camera: CameraIntrinsics, obj: ObjectModel, bins: tuple[int, int, int]) -> Detection:
+def dope_as_detection(
+    d: DopeDetection, camera: CameraIntrinsics, obj: ObjectModel, bins: tuple[int, int, int]
+) -> Detection:
     """A DOPE pose written as a kos-detections/1 detection.
 
     DOPE outputs a point estimate only. Its histograms are nominal Gaussians of 3 deg around the PnP
@@ -122,7 +138,13 @@ class Predictor:
         decode: decoder thresholds.
     """
 
-    def __init__(self, weights: str | Path = "kosnet-small", *, precision: str = "fp32", decode: DecodeConfig | None = None) -> None:
+    def __init__(
+        self,
+        weights: str | Path = "kosnet-small",
+        *,
+        precision: str = "fp32",
+        decode: DecodeConfig | None = None,
+    ) -> None:
         import torch
 
         from kosnet.model.weights import load_weights
@@ -149,7 +171,9 @@ class Predictor:
         for obj in self.objects:
             if obj.name == name:
                 return obj
-        raise field_error(WeightsError, "object", f"one of {[o.name for o in self.objects]} (this network's objects)", name)
+        raise field_error(
+            WeightsError, "object", f"one of {[o.name for o in self.objects]} (this network's objects)", name
+        )
 
     def run_maps(self, images: Sequence[np.ndarray]) -> list[dict[str, np.ndarray]]:
         """Forward letterboxed (H, W, 3) uint8 images through the network -> per-image head maps."""
@@ -205,7 +229,9 @@ class Predictor:
             detections = [d for d in detections if d.object in set(objects)]
         view = View(
             camera=camera,
-            world_from_camera=np.eye(4) if world_from_camera is None else np.asarray(world_from_camera, dtype=np.float64),
+            world_from_camera=np.eye(4)
+            if world_from_camera is None
+            else np.asarray(world_from_camera, dtype=np.float64),
             detections=tuple(detections),
         )
         return Prediction(view, maps, boxed_cam, scale, pad)

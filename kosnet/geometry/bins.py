@@ -160,7 +160,8 @@ class LogDensity:
 
     The histogram (any non-negative scale) is normalised to a density per radian, floored at
     ``floor`` times the mean density, and its logarithm is interpolated with a cubic spline through the
-    bin centres: periodic for circular bins, natural (and extrapolated to the range ends) otherwise.
+    bin centres: periodic for circular bins; otherwise through the data mirrored about both range ends
+    (so that the slope at -90 and +90 deg is zero).
     The result is renormalised so that exp(log_density) integrates to 1 over the range. Never linear:
     a piecewise-linear log-density has kinks at the bin centres, which make Gauss-Newton covariances
     overconfident (PITFALLS).
@@ -187,7 +188,12 @@ class LogDensity:
                 np.append(x, x[0] + bins.span), np.append(log_p, log_p[0]), bc_type="periodic"
             )
         else:
-            self._spline = CubicSpline(x, log_p, bc_type="natural")
+            # Mirror the data about both range ends: the interpolant is then even about -90 and +90 deg,
+            # so its slope there is zero. A natural spline keeps a slope at the ends, which puts spurious
+            # maxima on the poles of a flat-ish histogram and a cone-shaped cost at them.
+            xm = np.concatenate([2 * bins.lo_rad - x[::-1], x, 2 * bins.hi_rad - x[::-1]])
+            ym = np.concatenate([log_p[::-1], log_p, log_p[::-1]])
+            self._spline = CubicSpline(xm, ym, bc_type="natural")
         # Renormalise exp(spline) over the full range (Simpson on a fine grid).
         grid = np.linspace(bins.lo_rad, bins.hi_rad, 16 * bins.count + 1)
         vals = np.exp(self._spline(self._fold(grid)))

@@ -45,20 +45,37 @@ def atomic_write(path: str | Path, write: Callable[[IO[bytes]], None]) -> None:
     (a full disk) removes the temporary file, keeps the old ``path`` and raises ``OSError`` naming ``path``.
     """
     path = Path(path)
+    _publish(_stage(path, write), path)
+
+
+def _stage(path: Path, write: Callable[[IO[bytes]], None]) -> str:
+    """``write(f)`` into a fsynced temporary sibling of ``path``; returns its name (removed on error)."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     except OSError as err:  # name the file the caller asked for, not the temporary one
         raise OSError(err.errno, err.strerror, str(path)) from None
     try:
+        os.fchmod(fd, 0o644)  # mkstemp makes 0600; published files get the usual mode
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
     except BaseException as err:
         Path(tmp).unlink(missing_ok=True)
         if isinstance(err, OSError):  # ENOSPC, EIO, ...: name the target file
+            raise OSError(err.errno, err.strerror, str(path)) from err
+        raise
+    return tmp
+
+
+def _publish(tmp: str, path: Path) -> None:
+    """``os.replace`` a staged file onto ``path`` and make the rename durable."""
+    try:
+        os.replace(tmp, path)
+    except BaseException as err:
+        Path(tmp).unlink(missing_ok=True)
+        if isinstance(err, OSError):
             raise OSError(err.errno, err.strerror, str(path)) from err
         raise
     try:  # make the rename itself durable
@@ -130,7 +147,6 @@ def save_weights(
         raise field_error(WeightsError, "config", f"a registered configuration {sorted(CONFIGS)}", name)
     state = {k: v.detach().to("cpu").contiguous() for k, v in model.state_dict().items()}
     blob = st_save(state, metadata={"arch": model.arch, "config": name})
-    atomic_write(path, lambda f: f.write(blob))
     if isinstance(train_command, (list, tuple)):
         train_command = " ".join(str(a) for a in train_command)
     meta = dict(extra or {})
@@ -146,7 +162,21 @@ def save_weights(
         sha256=hashlib.sha256(blob).hexdigest(),
     )
     text = json.dumps(meta, indent=2, sort_keys=True) + "\n"
-    atomic_write(_sidecar(path), lambda f: f.write(text.encode()))
+    # Both files are written (and fsynced) before either is replaced: a full disk leaves the old pair
+    # intact, and only a crash between the two renames can pair new weights with the old sidecar,
+    # which load_weights then refuses (sha256 mismatch).
+    staged = _stage(path, lambda f: f.write(blob))
+    try:
+        staged_meta = _stage(_sidecar(path), lambda f: f.write(text.encode()))
+    except BaseException:
+        Path(staged).unlink(missing_ok=True)
+        raise
+    try:
+        _publish(staged, path)
+    except BaseException:
+        Path(staged_meta).unlink(missing_ok=True)
+        raise
+    _publish(staged_meta, _sidecar(path))
     return meta
 
 

@@ -149,6 +149,35 @@ def _validate_mesh(mesh: trimesh.Trimesh, source: str) -> None:
         )
 
 
+def _validate_raw(mesh: trimesh.Trimesh, source: str, scale: float) -> None:
+    """Checks on the mesh as stored, before trimesh's processing can hide or choke on them."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces)
+    if len(vertices) == 0 or len(faces) == 0:
+        raise ObjectError(f"{source}: the mesh is empty (no vertices or faces)", field="mesh")
+    if not np.all(np.isfinite(vertices)):
+        bad = int(np.argwhere(~np.all(np.isfinite(vertices), axis=1))[0, 0])
+        raise ObjectError(
+            f"{source}: the mesh has NaN or infinite vertex coordinates "
+            f"(vertex {bad}: {vertices[bad].tolist()})",
+            field="mesh.vertices",
+        )
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise ObjectError(
+            f"{source}: face indices must lie in [0, {len(vertices)}), "
+            f"found {int(faces.min())}..{int(faces.max())}",
+            field="mesh.faces",
+        )
+    with np.errstate(over="ignore", invalid="ignore"):
+        radius = float(np.max(np.linalg.norm(vertices, axis=1))) * scale
+    if not radius <= MAX_RADIUS_M:
+        raise ObjectError(
+            f"{source}: bounding radius {radius:.4g} m is larger than {MAX_RADIUS_M} m; a model in "
+            "millimetres needs scale=0.001 (--scale 0.001)",
+            field="mesh",
+        )
+
+
 def load_object(
     name_or_path: str | Path, *, symmetry: Symmetry | str | None = None, scale: float = 1.0
 ) -> ObjectModel:
@@ -184,11 +213,18 @@ def load_object(
     if not path.is_file():
         raise ObjectError(f"object: mesh file {key!r} does not exist", field="object")
     try:
-        loaded = trimesh.load(path, force="mesh", process=True)
+        # process=False first: trimesh's processing silently drops NaN / infinite vertices (and the
+        # faces that use them), and warns on overflowing coordinates, so check the raw file first.
+        loaded = trimesh.load(path, force="mesh", process=False)
     except Exception as err:  # noqa: BLE001 - trimesh raises many types for bad files
         raise ObjectError(f"object: cannot read mesh {key!r}: {err}", field="object") from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise ObjectError(f"object: {key!r} holds no triangle mesh", field="object")
+    _validate_raw(loaded, key, scale)
+    try:
+        loaded.process()
+    except Exception as err:  # noqa: BLE001 - e.g. face indices past the vertex list
+        raise ObjectError(f"object: cannot read mesh {key!r}: {err}", field="object") from None
     mesh = loaded.copy()
     if scale != 1.0:
         mesh.apply_scale(scale)

@@ -185,7 +185,7 @@ def train(
         out_dir: the run folder; a ``checkpoint.pt`` there is resumed.
         train_command: recorded in ``model.json``.
         data_seeds: recorded in ``model.json`` (default: ``dataset.data_seeds`` if it has one).
-        progress: show a tqdm bar (rank 0) with images/s.
+        progress: show a tqdm bar (rank 0, when stderr is a terminal) with images/s.
 
     Returns:
         A :class:`TrainResult`.
@@ -286,7 +286,7 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
         initial=step * config.batch_size,
         unit="img",
         unit_scale=False,
-        disable=not (progress and info.is_main),
+        disable=None if (progress and info.is_main) else True,  # None: only on a terminal
         dynamic_ncols=True,
         desc="train",
     )

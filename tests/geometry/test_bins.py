@@ -78,3 +78,13 @@ def test_modes_of_a_bimodal_histogram():
     modes = LogDensity(h, AZIMUTH_BINS).modes(max_modes=3)
     assert modes[0] == pytest.approx(1.0, abs=0.02)
     assert modes[1] == pytest.approx(4.0, abs=0.02)
+
+
+def test_elevation_density_has_zero_slope_at_the_poles_and_no_spurious_peak():
+    rng = np.random.default_rng(3)
+    h = 1.0 + 0.05 * rng.random(36)  # nearly flat
+    h[18] = 1.3  # a weak interior mode
+    ld = LogDensity(h, ELEVATION_BINS)
+    assert float(ld.derivative(-math.pi / 2)) == pytest.approx(0.0, abs=1e-9)
+    assert float(ld.derivative(math.pi / 2)) == pytest.approx(0.0, abs=1e-9)
+    assert ld.peak[0] == pytest.approx(ELEVATION_BINS.centers[18], abs=math.radians(3))

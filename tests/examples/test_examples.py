@@ -1,0 +1,336 @@
+"""Smoke tests of the scripts in examples/ and of ``kosnet demo``, with tiny arguments.
+
+Each example runs in-process through its ``main([...])`` and saves a recording, which is read back
+(tests/rrd.py) to check that the entities a user looks at are there. ``examples/fd_azimuth_sweep.py``
+is covered by tests/uncertainty/test_scripts.py.
+
+Shipped weights may not exist yet, so the network examples get a random ``kosnet-kp2`` network saved
+with ``save_weights``. A random network finds nothing (its centre map stays below the decoder's
+threshold), which exercises the "no detection" path; for the detection, fusion and histogram path the
+``firing_weights`` fixture raises the final biases of the centre, north, circle and angle heads, so
+that the real decoder finds peaks (meaningless ones) in every image.
+"""
+
+import importlib.util
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.rrd import read_column, read_entities
+
+ROOT = Path(__file__).resolve().parents[2]
+EXAMPLES = ROOT / "examples"
+
+
+def load_example(name):
+    """Import ``examples/<name>.py`` as a module (registered, so that its dataclasses resolve)."""
+    path = EXAMPLES / f"{name}.py"
+    module_name = f"kosnet_example_{name}"
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[module_name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def timelines(path, entity):
+    """Names of the timelines one entity was logged on (``frame``, ``time``, ``log_time``)."""
+    import rerun.chunk as rrc
+
+    names = set()
+    for chunk in rrc.RrdReader(str(path)).stream().to_chunks():
+        if str(chunk.entity_path) == entity:
+            names.update(n for n in chunk.to_record_batch().schema.names if ":" not in n and "." not in n)
+    return names
+
+
+def assert_camera(entities, name):
+    assert {
+        "Pinhole:image_from_camera",
+        "Pinhole:resolution",
+        "Transform3D:translation",
+        "Transform3D:mat3x3",
+    } <= (entities[f"/world/{name}"])
+
+
+def _save_random(path, bias=None):
+    import torch
+
+    from kosnet.model import build
+    from kosnet.model.weights import save_weights
+
+    torch.manual_seed(0)
+    model = build("kosnet-kp2", "small", ("mug", "plate"))
+    if bias is not None:
+        with torch.no_grad():
+            for head, channels, value in bias:
+                out_conv = [m for m in model.stages[head][-1].body if getattr(m, "bias", None) is not None][
+                    -1
+                ]
+                out_conv.bias[channels] += value
+    save_weights(model, path, input_size=(128, 128), train_command="test", data_seeds=[0])
+    return path
+
+
+@pytest.fixture(scope="module")
+def random_weights(tmp_path_factory):
+    return _save_random(tmp_path_factory.mktemp("weights") / "random.safetensors")
+
+
+@pytest.fixture(scope="module")
+def firing_weights(tmp_path_factory):
+    # Channel 0 of keypoints is the mug's centre, 1 its north point (object-major blocks); circle
+    # channel 0 is the mug's ring. The angle volumes get a floor so that no histogram is all zero.
+    bias = [
+        ("keypoints", slice(0, 2), 0.5),
+        ("circle", slice(0, 1), 0.3),
+        ("elevation", slice(None), 0.2),
+        ("azimuth", slice(None), 0.2),
+        ("inplane_x", slice(None), 0.2),
+    ]
+    return _save_random(tmp_path_factory.mktemp("weights") / "firing.safetensors", bias)
+
+
+# ---- examples/tracking.py ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("motion", ["constant_velocity", "random_walk"])
+def test_tracking_example_records_cameras_meshes_ellipsoids_charts_and_errors(tmp_path, capsys, motion):
+    example = load_example("tracking")
+    rrd = tmp_path / "tracking.rrd"
+    frames = 24
+    assert (
+        example.main(["--frames", str(frames), "--gap", "10", "14", "--motion", motion, "--save", str(rrd)])
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "per-frame fuse" in out and "tracker" in out and f"wrote {rrd}" in out
+    assert rrd.exists() and not Path(str(rrd) + ".partial").exists()
+
+    e = read_entities(rrd)
+    for cam in ("cam0", "cam1"):
+        assert_camera(e, cam)
+        assert "LineStrips2D:strips" in e[f"/world/{cam}/image/detection/mug/circle"]
+        assert "LineStrips2D:strips" in e[f"/world/{cam}/image/truth/mug/circle"]
+        assert "BarChart:values" in e[f"/charts/{cam}/azimuth"]
+        assert "Clear:is_recursive" in e[f"/world/{cam}/image/detection"]  # cleared in the gap
+    for mesh in ("truth", "estimate", "per_frame"):
+        assert "Mesh3D:vertex_positions" in e[f"/world/mug/{mesh}/mesh"]
+        assert "Transform3D:translation" in e[f"/world/mug/{mesh}"]
+    assert "Clear:is_recursive" in e["/world/mug/per_frame"]  # no per-frame estimate in the gap
+    assert "Ellipsoids3D:half_sizes" in e["/world/mug/position_cov"]
+    assert "Ellipsoids3D:half_sizes" in e["/world/mug/rotation_cov"]
+    assert "BarChart:values" in e["/charts/yaw_posterior"]
+    for series in (
+        "rotation_deg/tracker",
+        "rotation_deg/per_frame",
+        "translation_mm/tracker",
+        "translation_mm/per_frame",
+        "position_sigma_mm/tracker",
+    ):
+        assert "Scalars:scalars" in e[f"/errors/{series}"], series
+    assert {"frame", "time"} <= timelines(rrd, "/errors/rotation_deg/tracker")
+
+    # One tracked pose per frame (gap included), per-frame fusion only where there are detections.
+    assert len(read_column(rrd, "/world/mug/estimate", "Transform3D:translation")) == frames
+    assert len(read_column(rrd, "/errors/rotation_deg/per_frame", "Scalars:scalars")) == frames - 4
+    yaw = read_column(rrd, "/charts/yaw_posterior", "BarChart:values")
+    last = yaw[-1][0]  # a BarChart's values are a tensor: {"shape", "names", "buffer"}
+    assert len(yaw) == frames and last["shape"] == [72] and abs(sum(last["buffer"]) - 1.0) < 1e-6
+
+
+def test_tracking_example_compares_with_per_frame_fusion():
+    example = load_example("tracking")
+    from fusion.simulate import simulate_sequence
+    from kosnet.objects import load_object
+
+    mug = load_object("mug")
+    seq = simulate_sequence(mug, 16, np.random.default_rng(1), gap_frames=((6, 9),))
+    results = example.track_sequence(seq, mug, motion="random_walk")
+    assert [r.detected for r in results] == [not 6 <= k < 9 for k in range(16)]
+    assert all(r.tracked.t == f["t"] for r, f in zip(results, seq.frames, strict=True))
+    summary = example.summarize(results)
+    assert summary["frames"] == 16 and summary["detected_frames"] == 13
+    for key in ("tracker", "per_frame", "tracker_in_gap"):
+        assert summary[key]["rotation_error_deg"] >= 0.0 and summary[key]["translation_error_m"] >= 0.0
+    table = example.format_summary(summary)
+    assert "13/16" in table and "3/16" in table and "than per-frame fusion" in table
+
+
+def test_tracking_example_runs_headless_without_saving(capsys):
+    example = load_example("tracking")
+    assert example.main(["--frames", "6", "--gap", "0", "0", "--cameras", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "no gap" in out and "nothing saved" in out
+
+
+# ---- examples/multi_camera_fusion.py -----------------------------------------------------------------
+
+
+def test_multi_camera_fusion_example(tmp_path, capsys, firing_weights):
+    example = load_example("multi_camera_fusion")
+    rrd = tmp_path / "fusion.rrd"
+    out_dir = tmp_path / "out"
+    args = ["--views", "2", "--weights", str(firing_weights), "--out", str(out_dir), "--save", str(rrd)]
+    assert example.main(args) == 0
+    printed = capsys.readouterr().out
+    assert "cam0" in printed and "cam1 (hidden)" in printed and "fused" in printed
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert [v["name"] for v in summary["views"]] == ["cam0", "cam1"]
+
+    e = read_entities(rrd)
+    for cam in ("cam0", "cam1"):
+        assert_camera(e, cam)
+        assert "Image:buffer" in e[f"/world/{cam}/image"]
+        assert "Image:buffer" in e[f"/world/{cam}/image/belief_center"]
+        assert "BarChart:values" in e[f"/charts/{cam}/azimuth"]
+    assert "Mesh3D:vertex_positions" in e["/world/mug/truth/mesh"]
+    if summary["fused"]["add_m"] is not None:
+        assert "Ellipsoids3D:half_sizes" in e["/world/mug/position_cov"]
+        assert "Mesh3D:vertex_positions" in e["/world/mug/estimate/mesh"]
+        assert "BarChart:values" in e["/charts/yaw_posterior"]
+
+
+# ---- examples/rerun_visualization.py -----------------------------------------------------------------
+
+
+def test_rerun_visualization_example_renders_and_logs_a_tiny_dataset(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # its tiny dataset goes under tmp_path
+    example = load_example("rerun_visualization")
+    rrd = tmp_path / "ds.rrd"
+    assert example.main(["--max-images", "2", "--save", str(rrd)]) == 0
+    assert "logged 2 images" in capsys.readouterr().out
+
+    e = read_entities(rrd)
+    cams = [k for k in e if k.startswith("/world/cam_") and k.count("/") == 2]
+    assert cams
+    for cam in cams:
+        assert_camera(e, cam[len("/world/") :])
+        assert "Image:buffer" in e[f"{cam}/image"]
+    assert any(k.endswith("/truth/mesh") and "Mesh3D:vertex_positions" in v for k, v in e.items())
+    assert any("/image/truth/" in k and k.endswith("/circle") for k in e)
+    assert any(k.startswith("/labels/") and "Scalars:scalars" in v for k, v in e.items())
+
+
+def test_rerun_visualization_example_with_weights(tmp_path, capsys, monkeypatch, firing_weights):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    example = load_example("rerun_visualization")
+    rrd = tmp_path / "pred.rrd"
+    assert example.main(["--weights", str(firing_weights), "--max-images", "1", "--save", str(rrd)]) == 0
+    assert "logged 1 images" in capsys.readouterr().out
+
+    e = read_entities(rrd)
+    assert any(k.endswith("/image/belief_center") and "Image:buffer" in v for k, v in e.items())
+    assert any(k.endswith("/image/belief_circle") for k in e)
+    assert any("/image/detection/" in k and k.endswith("/circle") for k in e)
+    assert any(k.startswith("/charts/detections/") and "BarChart:values" in v for k, v in e.items())
+
+
+# ---- kosnet demo -------------------------------------------------------------------------------------
+
+
+def _run_demo(out_dir, weights, capsys):
+    from kosnet.cli.main import main
+
+    assert main(["demo", "--out", str(out_dir), "--weights", str(weights), "--views", "2"]) == 0
+    printed = capsys.readouterr().out
+    summary = json.loads((out_dir / "summary.json").read_text())
+    assert set(summary) >= {"weights", "views", "fused", "runtime_s"}
+    assert summary["weights"] == str(weights)
+    assert len(summary["views"]) == 2 and summary["runtime_s"] > 0
+    for row in summary["views"] + [summary["fused"]]:
+        assert {"add_m", "rotation_error_deg", "translation_error_m"} <= set(row)
+    assert "fused" in printed and "demo.rrd" in printed
+    return summary, read_entities(out_dir / "demo.rrd")
+
+
+def test_kosnet_demo_writes_summary_and_recording(tmp_path, capsys, firing_weights):
+    summary, e = _run_demo(tmp_path / "demo", firing_weights, capsys)
+    assert any(v["add_m"] is not None for v in summary["views"])  # the decoder fired
+    for cam in ("cam0", "cam1"):
+        assert_camera(e, cam)
+        assert "Image:buffer" in e[f"/world/{cam}/image"]
+        for layer in ("center", "north", "circle"):
+            assert "Image:buffer" in e[f"/world/{cam}/image/belief_{layer}"], layer
+        for hist in ("azimuth", "elevation", "inplane_x"):
+            assert "BarChart:values" in e[f"/charts/{cam}/{hist}"], hist
+    assert "Mesh3D:vertex_positions" in e["/world/mug/truth/mesh"]
+    if summary["fused"]["add_m"] is not None:
+        assert "Ellipsoids3D:half_sizes" in e["/world/mug/position_cov"]
+        assert "Ellipsoids3D:half_sizes" in e["/world/mug/rotation_cov"]
+        assert "Mesh3D:vertex_positions" in e["/world/mug/estimate/mesh"]
+        assert "BarChart:values" in e["/charts/yaw_posterior"]
+    assert "TextDocument:text" in e["/summary"]
+
+
+def test_kosnet_demo_reports_no_detection_honestly(tmp_path, capsys, random_weights):
+    summary, e = _run_demo(tmp_path / "demo", random_weights, capsys)
+    # A random network detects nothing: the rows say so instead of inventing numbers.
+    assert all(v["add_m"] is None for v in summary["views"])
+    assert summary["fused"]["add_m"] is None
+    assert_camera(e, "cam0")
+    assert "Image:buffer" in e["/world/cam0/image/belief_center"]
+    assert "Mesh3D:vertex_positions" in e["/world/mug/truth/mesh"]
+
+
+def test_kosnet_demo_bad_input_exits_2_with_one_line(tmp_path, capsys):
+    from kosnet.cli.main import main
+
+    assert main(["demo", "--out", str(tmp_path), "--views", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("kosnet demo: error:") and "--views" in err and "\n" not in err
+    assert main(["demo", "--out", str(tmp_path), "--weights", str(tmp_path / "missing.safetensors")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("kosnet demo: error:") and "\n" not in err
+
+
+# ---- examples/paper_comparison.py --------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory):
+    from kosnet.data import RenderConfig, render_dataset
+
+    out = tmp_path_factory.mktemp("data") / "test"
+    render_dataset(
+        RenderConfig(
+            out=out, objects=("mug",), scenes=1, images_per_scene=1, split="test", uncertainty="spike"
+        ),
+        progress=False,
+    )
+    return out
+
+
+@pytest.fixture(scope="module")
+def dope_weights(tmp_path_factory):
+    import torch
+
+    from kosnet.model import build
+    from kosnet.model.weights import save_weights
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("weights") / "dope.safetensors"
+    save_weights(build("dope", "small", ("mug", "plate")), path, input_size=(128, 128), train_command="test")
+    return path
+
+
+def test_paper_comparison_example(tmp_path, capsys, tiny_dataset, firing_weights, dope_weights):
+    example = load_example("paper_comparison")
+    out = tmp_path / "cmp"
+    weights = f"{firing_weights},{dope_weights}"
+    assert (
+        example.main([str(tiny_dataset), "--weights", weights, "--out", str(out), "--max-images", "1"]) == 0
+    )
+    printed = capsys.readouterr().out
+    assert "AUC ADD" in printed and str(dope_weights) in printed
+    results = json.loads((out / "comparison.json").read_text())
+    assert set(results) == {str(firing_weights), str(dope_weights)}
+    for doc in results.values():
+        assert {"auc_add", "auc_adi", "recall", "n"} <= set(doc["objects"]["mug"])
+        assert {"coverage_90", "nll"} <= set(doc["calibration"])
+    for metric in ("add", "adi"):
+        assert (out / f"comparison_{metric}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

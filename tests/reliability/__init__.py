@@ -1,0 +1,1 @@
+"""Issue 13: bad input at every boundary, untrusted files, nothing lost, numerical guards."""
