@@ -1,0 +1,47 @@
+"""`kosnet predict` and `kosnet eval` end to end with the shipped weights on rendered data."""
+
+import json
+
+import cv2
+import numpy as np
+
+from kosnet.cli.main import main
+from kosnet.demo import DemoConfig, demo_views
+from kosnet.objects import load_object
+from kosnet.schema import parse_detections
+
+
+def test_predict_writes_a_valid_document_an_overlay_and_fd_covariances(tmp_path, capsys):
+    mug = load_object("mug")
+    _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), mug)
+    view = views[0]
+    image = tmp_path / "view.png"
+    cv2.imwrite(str(image), view.rgb[..., ::-1])
+    cam = tmp_path / "cam.json"
+    cam.write_text(json.dumps(view.camera.to_json()))
+    out, overlay = tmp_path / "det.json", tmp_path / "overlay.png"
+    assert main(["predict", str(image), "--camera", str(cam), "--object", "mug", "--overlay", str(overlay), "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    parsed = parse_detections(doc)
+    assert all(d.object == "mug" for d in parsed.detections)
+    assert cv2.imread(str(overlay)) is not None
+    assert main(["predict", str(image), "--camera", str(cam), "--object", "mug", "--fd-covariance"]) == 0
+    fd_doc = json.loads(capsys.readouterr().out)
+    for det, det_fd in zip(doc["detections"], fd_doc["detections"], strict=True):
+        assert det["cam_from_object"] == det_fd["cam_from_object"]
+        cov = np.asarray(det_fd["pose_covariance"])
+        assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def test_eval_reports_every_field_on_a_tiny_dataset(tmp_path, capsys):
+    data = tmp_path / "ds"
+    assert main(["render", "--out", str(data), "--objects", "mug", "--scenes", "1", "--images-per-scene", "2",
+                 "--resolution", "128x128", "--seed", "5", "--uncertainty", "spike"]) == 0
+    capsys.readouterr()
+    assert main(["eval", str(data), "--json", "--plots", str(tmp_path / "plots")]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    mug = doc["objects"]["mug"]
+    assert set(mug) >= {"auc_add", "auc_adi", "recall", "n"}
+    assert mug["n"] >= 1 and 0.0 <= mug["auc_add"] <= 1.0 and 0.0 <= mug["recall"] <= 1.0
+    assert set(doc["calibration"]) >= {"coverage_90", "nll"}
+    assert (tmp_path / "plots" / "accuracy_add.png").exists()
