@@ -48,6 +48,7 @@ __all__ = [
     "fuse_instance",
     "build_problem",
     "resolve_object",
+    "cluster_detections",
     "solve_pose",
     "marginal_covariance",
     "yaw_posterior",
@@ -130,6 +131,40 @@ def resolve_object(name: str, objects: Mapping[str, ObjectModel] | None, field: 
         "(pass objects={name: model})",
         field=field,
     )
+
+
+def cluster_detections(
+    parsed: Sequence[View], objects: Mapping[str, ObjectModel] | None, config: FusionConfig
+) -> dict[str, tuple[ObjectModel, list[Any]]]:
+    """Group every detection by object name, then into instances by 3D consistency of their centres.
+
+    Returns:
+        name -> (its ObjectModel, the association clusters of that object's detections).
+    """
+    by_name: dict[str, list[tuple[int, int]]] = {}
+    for v, view in enumerate(parsed):
+        for i, det in enumerate(view.detections):
+            by_name.setdefault(det.object, []).append((v, i))
+    out: dict[str, tuple[ObjectModel, list[Any]]] = {}
+    for name, members in by_name.items():
+        v0, i0 = members[0]
+        obj = resolve_object(name, objects, f"views[{v0}].detections[{i0}].object")
+        refs = []
+        for v, i in members:
+            d, view = parsed[v].detections[i], parsed[v]
+            p, c = centre_position(
+                d.center_px,
+                d.center_cov_px2,
+                d.radius_px,
+                d.radius_std_px,
+                view.camera,
+                view.world_from_camera,
+                obj.bounding_radius,
+                config.association_floor_fraction,
+            )
+            refs.append(DetectionRef(v, i, d.score, p, c))
+        out[name] = (obj, associate(refs, config.association_gate))
+    return out
 
 
 def build_problem(
@@ -476,29 +511,8 @@ def fuse(
         raise field_error(KosnetError, "likelihood", '"histogram" or "gaussian"', likelihood)
     cfg = config or FusionConfig()
     parsed = parse_views(views)
-    by_name: dict[str, list[tuple[int, int]]] = {}
-    for v, view in enumerate(parsed):
-        for i, det in enumerate(view.detections):
-            by_name.setdefault(det.object, []).append((v, i))
     out: dict[str, FusedEstimate] = {}
-    for name, members in by_name.items():
-        v0, i0 = members[0]
-        obj = resolve_object(name, objects, f"views[{v0}].detections[{i0}].object")
-        refs = []
-        for v, i in members:
-            d, view = parsed[v].detections[i], parsed[v]
-            p, c = centre_position(
-                d.center_px,
-                d.center_cov_px2,
-                d.radius_px,
-                d.radius_std_px,
-                view.camera,
-                view.world_from_camera,
-                obj.bounding_radius,
-                cfg.association_floor_fraction,
-            )
-            refs.append(DetectionRef(v, i, d.score, p, c))
-        clusters = associate(refs, cfg.association_gate)
+    for name, (obj, clusters) in cluster_detections(parsed, objects, cfg).items():
         for inst, cluster in zip(instance_names(name, len(clusters)), clusters, strict=True):
             items = [
                 (parsed[m.view], parsed[m.view].detections[m.index], f"views[{m.view}].detections[{m.index}]")

@@ -40,15 +40,15 @@ import gtsam
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from fusion.association import CHI2_3DOF_999, DetectionRef, associate, centre_position, instance_names
+from fusion.association import CHI2_3DOF_999, instance_names
 from fusion.factors import constant_velocity_factor, random_walk_factor, velocity_prior, weak_pose_prior
 from fusion.lie import exp_se3_batch, rot_z_batch
 from fusion.multiview import (
     LIKELIHOODS,
     FusionConfig,
     build_problem,
+    cluster_detections,
     floor_covariance,
-    resolve_object,
     solve_pose,
     widen_yaw,
 )
@@ -503,30 +503,8 @@ class Tracker:
         }
 
     def _clusters(self, parsed: list[Any]) -> dict[str, list[tuple[ObjectModel, Any]]]:
-        by_name: dict[str, list[tuple[int, int]]] = {}
-        for v, view in enumerate(parsed):
-            for i, det in enumerate(view.detections):
-                by_name.setdefault(det.object, []).append((v, i))
-        out: dict[str, list[tuple[ObjectModel, Any]]] = {}
-        for name, members in by_name.items():
-            v0, i0 = members[0]
-            obj = resolve_object(name, self.objects, f"views[{v0}].detections[{i0}].object")
-            refs = []
-            for v, i in members:
-                d, view = parsed[v].detections[i], parsed[v]
-                p, c = centre_position(
-                    d.center_px,
-                    d.center_cov_px2,
-                    d.radius_px,
-                    d.radius_std_px,
-                    view.camera,
-                    view.world_from_camera,
-                    obj.bounding_radius,
-                    self.config.fusion.association_floor_fraction,
-                )
-                refs.append(DetectionRef(v, i, d.score, p, c))
-            out[name] = [(obj, cl) for cl in associate(refs, self.config.fusion.association_gate)]
-        return out
+        groups = cluster_detections(parsed, self.objects, self.config.fusion)
+        return {name: [(obj, cl) for cl in clusters] for name, (obj, clusters) in groups.items()}
 
     def _match(self, name: str, clusters: list[Any], t: float) -> dict[int, str]:
         """Cluster index -> existing track name (Hungarian on gated Mahalanobis distances)."""
