@@ -14,13 +14,11 @@ object's x-axis is on the viewing ray, rho_ip = 0), with their gradients.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from kosnet.geometry.camera import CameraIntrinsics
-from kosnet.geometry.kos import ray_rotation
+from kosnet.geometry.kos import inplane_z_from_north  # re-exported: fusion code imports it from here
 
 __all__ = ["KOSBatch", "kos_batch", "poses_from_kos_batch", "inplane_z_from_north", "TWO_PI"]
 
@@ -273,19 +271,3 @@ def poses_from_kos_batch(
     T[:, 3, 3] = 1.0
     return T
 
-
-def inplane_z_from_north(center_px: np.ndarray, north_px: np.ndarray, camera: CameraIntrinsics) -> float:
-    """The in-plane-z angle read from the centre and north pixels (exact for noise-free points).
-
-    The image direction from the centre to the north point, seen in the ray-aligned virtual camera,
-    is exactly ``inplane_z`` (DESIGN section 4).
-    """
-
-    def ray(p: np.ndarray) -> np.ndarray:
-        v = np.array([(p[0] - camera.cx) / camera.fx, (p[1] - camera.cy) / camera.fy, 1.0])
-        return v / np.linalg.norm(v)
-
-    r = ray(np.asarray(center_px, dtype=np.float64))
-    Rt = ray_rotation(r).T
-    n = Rt @ ray(np.asarray(north_px, dtype=np.float64))
-    return float(math.atan2(n[1], n[0]) % (2.0 * math.pi))

@@ -23,7 +23,7 @@ from kosnet.decode.peaks import (
 from kosnet.errors import KosnetError
 from kosnet.geometry import CameraIntrinsics, KOSParams, kos_jacobian, pose_from_kos
 from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
-from kosnet.geometry.kos import ray_rotation
+from kosnet.geometry.kos import inplane_z_from_north
 from kosnet.objects import ObjectModel
 from kosnet.schema import Detection
 
@@ -128,16 +128,6 @@ def _ideal_ring_var(sigma: float) -> float:
     return float(prof[sel] @ radii[sel] ** 2 / prof[sel].sum())
 
 
-def _inplane_z_from_north(center_px: np.ndarray, north_px: np.ndarray, camera: CameraIntrinsics) -> float:
-    """The in-plane angle of the object's z axis read from the north point, in the virtual camera."""
-    Kinv = np.linalg.inv(camera.K)
-    rc = Kinv @ [center_px[0], center_px[1], 1.0]
-    rn = Kinv @ [north_px[0], north_px[1], 1.0]
-    R_ray = ray_rotation(rc / np.linalg.norm(rc))
-    q = R_ray.T @ rn
-    return math.atan2(q[1] / q[2], q[0] / q[2]) % (2.0 * math.pi)
-
-
 def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tuple[np.ndarray, str]:
     """The MAP pose of a detection and the in-plane angle it used (``"z"`` from the north point, or ``"x"``).
 
@@ -163,7 +153,7 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
         symmetric = obj.symmetry.is_continuous_z and arm > 0.5
         if symmetric or (arm > 2.0 * north_std and north_std / arm < ip_std):
             use = "z"
-            inplane_z = _inplane_z_from_north(det.center_px, det.north_px, camera)
+            inplane_z = inplane_z_from_north(det.center_px, det.north_px, camera)
     params = KOSParams(
         center_px=np.asarray(det.center_px, dtype=np.float64),
         north_px=np.asarray(det.north_px if det.north_px is not None else det.center_px, dtype=np.float64),

@@ -27,6 +27,7 @@ __all__ = [
     "kos_jacobian",
     "ray_rotation",
     "viewpoint_vector",
+    "inplane_z_from_north",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -328,3 +329,19 @@ def kos_jacobian(cam_from_obj: np.ndarray, camera: CameraIntrinsics, obj: Object
     dn[:, 3:6] = R
     J[7:9] = proj_jac(n_cam) @ dn
     return J
+
+
+def inplane_z_from_north(center_px: np.ndarray, north_px: np.ndarray, camera: CameraIntrinsics) -> float:
+    """The in-plane-z angle read from the centre and north pixels (exact for noise-free points).
+
+    The image direction from the centre to the north point, seen in the ray-aligned virtual camera,
+    is exactly ``inplane_z`` (DESIGN section 4).
+    """
+
+    def ray(p: np.ndarray) -> np.ndarray:
+        v = np.array([(p[0] - camera.cx) / camera.fx, (p[1] - camera.cy) / camera.fy, 1.0])
+        return v / np.linalg.norm(v)
+
+    r = ray(np.asarray(center_px, dtype=np.float64))
+    n = ray_rotation(r).T @ ray(np.asarray(north_px, dtype=np.float64))
+    return float(math.atan2(n[1], n[0]) % TWO_PI)
