@@ -121,6 +121,20 @@ class RerunLogger:
         if t is not None:
             self.rec.set_time("time", duration=float(t))
 
+    def set_step(self, step: int) -> None:
+        """Set the ``step`` timeline (training steps)."""
+        if self.rec is None:
+            return
+        self.rec.set_time("step", sequence=int(step))
+
+    def image(self, path: str, image: np.ndarray) -> None:
+        """An image (H, W, 3 or 4 uint8) at ``path``."""
+        if self.rec is None:
+            return
+        import rerun as rr
+
+        self.rec.log(path, rr.Image(np.ascontiguousarray(image)))
+
     def world_axes(self) -> None:
         """Declare the world frame (right-handed, z up is not assumed: OpenCV-style RDF cameras)."""
         if self.rec is None:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from kosnet.decode.keypoint_angles import KeypointSighting, map_viewpoint, refine_azimuth
 from kosnet.decode.peaks import (
     cell_to_pixel,
     find_peaks,
@@ -135,6 +136,10 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
     its angular std, north_std / |north - centre|, is below the histogram's std. For an object with
     continuous symmetry about z it always wins (when it is off the centre): azimuth and in-plane-x are
     then free, and only the north point says where the axis points in the image.
+
+    With the north point in use, azimuth and elevation maximise the histograms' log-densities plus the
+    north point's likelihood (:func:`~kosnet.decode.keypoint_angles.map_viewpoint`: its arm length
+    measures the elevation); otherwise they are the histograms' peaks.
     """
     el_bins = elevation_bins(det.elevation_hist.size)
     az_bins = circular_bins(det.azimuth_hist.size)
@@ -154,6 +159,7 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
         if symmetric or (arm > 2.0 * north_std and north_std / arm < ip_std):
             use = "z"
             inplane_z = inplane_z_from_north(det.center_px, det.north_px, camera)
+            azimuth, elevation = map_viewpoint(det, camera, obj)
     params = KOSParams(
         center_px=np.asarray(det.center_px, dtype=np.float64),
         north_px=np.asarray(det.north_px if det.north_px is not None else det.center_px, dtype=np.float64),
@@ -225,6 +231,36 @@ def _block(maps: Mapping[str, np.ndarray], head: str, j: int, n_obj: int) -> np.
     return vol[j * c : (j + 1) * c]
 
 
+def _associate(
+    peaks: Sequence, link_xy: np.ndarray, pk, radius_px: float, cfg: DecodeConfig
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The peak among ``peaks`` that belongs to the centre ``pk``: (pixel, covariance px^2), or None.
+
+    Candidates lie within 1.5 radii (+1 cell) of the centre; each scores its belief times the
+    agreement of its link vector (pointing from the keypoint to its centre) with the actual direction.
+    """
+    s = cfg.stride
+    best, found = 0.0, None
+    for nk in peaks:
+        d = np.array([pk.x - nk.x, pk.y - nk.y])
+        dist = float(np.linalg.norm(d))
+        if dist > 1.5 * radius_px / s + 1.0:
+            continue
+        if dist < 1.0:
+            agree = 1.0  # on the centre (looking along the axis): the link is undefined there
+        else:
+            link = sample_bilinear(link_xy, nk.x, nk.y)
+            agree = max(0.0, float(link @ d) / (dist * max(float(np.linalg.norm(link)), 1e-6)))
+        score = nk.value * agree
+        if score > best:
+            best = score
+            found = nk
+    if found is None:
+        return None
+    px = np.array([cell_to_pixel(found.x, s), cell_to_pixel(found.y, s)])
+    return px, _spread_cov(found.moments, cfg.keypoint_sigma_cells, s, cfg.min_center_std_px)
+
+
 def decode_kosnet(
     maps: Mapping[str, np.ndarray],
     objects: Sequence[ObjectModel],
@@ -270,6 +306,12 @@ def decode_kosnet(
             if kp.shape[0] > 1
             else []
         )
+        # KP7: the box crossings (+x, -x, +y, -y, -z). A continuous symmetry about z leaves only -z defined.
+        extra_channels = [6] if obj.symmetry.is_continuous_z else [2, 3, 4, 5, 6]
+        extra_peaks = {
+            c: find_peaks(kp[c], threshold=config.north_threshold, max_peaks=4 * config.max_detections, nms_cells=1)
+            for c in (extra_channels if kp.shape[0] == 7 else [])
+        }
         for pk in centres:
             center_px = np.array([cell_to_pixel(pk.x, s), cell_to_pixel(pk.y, s)], dtype=np.float64)
             center_cov = _spread_cov(pk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px)
@@ -277,29 +319,18 @@ def decode_kosnet(
             if radius is None:
                 continue
             radius_px, radius_std = radius
-            north_px = north_cov = None
-            best = 0.0
-            for nk in norths:
-                d = np.array([pk.x - nk.x, pk.y - nk.y])
-                dist = float(np.linalg.norm(d))
-                if dist > 1.5 * radius_px / s + 1.0:
-                    continue
-                if dist < 1.0:
-                    agree = 1.0  # north on the centre: looking along the axis, links are undefined there
-                else:
-                    link = sample_bilinear(links[0:2], nk.x, nk.y)
-                    agree = max(0.0, float(link @ d) / (dist * max(float(np.linalg.norm(link)), 1e-6)))
-                score = nk.value * agree
-                if score > best:
-                    best = score
-                    north_px = np.array([cell_to_pixel(nk.x, s), cell_to_pixel(nk.y, s)])
-                    north_cov = _spread_cov(
-                        nk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px
-                    )
+            north = _associate(norths, links[0:2], pk, radius_px, config)
+            north_px, north_cov = (None, None) if north is None else north
             hists = [
                 np.clip(sample_bilinear(v, pk.x, pk.y), 0.0, None) + config.hist_floor
                 for v in (el_vol, az_vol, ip_vol)
             ]
+            extra: list[KeypointSighting] = []
+            if north is not None:
+                for c, peaks in extra_peaks.items():
+                    seen = _associate(peaks, links[2 * (c - 1) : 2 * c], pk, radius_px, config)
+                    if seen is not None:
+                        extra.append(KeypointSighting(c, *seen))
             det = Detection(
                 object=obj.name,
                 score=float(np.clip(pk.value, 0.0, 1.0)),
@@ -313,6 +344,8 @@ def decode_kosnet(
                 north_px=north_px,
                 north_cov_px2=north_cov,
             )
+            if extra:
+                det = replace(det, azimuth_hist=refine_azimuth(det, camera, obj, extra))
             if with_pose:
                 try:
                     T, cov = gaussian_pose(det, camera, obj)

@@ -28,6 +28,7 @@ __all__ = [
     "ray_rotation",
     "viewpoint_vector",
     "inplane_z_from_north",
+    "poses_from_kos_z",
 ]
 
 TWO_PI = 2.0 * math.pi
@@ -345,3 +346,48 @@ def inplane_z_from_north(center_px: np.ndarray, north_px: np.ndarray, camera: Ca
     r = ray(np.asarray(center_px, dtype=np.float64))
     n = ray_rotation(r).T @ ray(np.asarray(north_px, dtype=np.float64))
     return float(math.atan2(n[1], n[0]) % TWO_PI)
+
+
+def poses_from_kos_z(
+    center_px: np.ndarray,
+    radius_px: float,
+    inplane_z: float,
+    azimuth: np.ndarray,
+    elevation: np.ndarray,
+    camera: CameraIntrinsics,
+    obj: ObjectLike,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`pose_from_kos` with ``inplane="z"`` for many (azimuth, elevation) pairs at once.
+
+    Args:
+        center_px, radius_px, inplane_z: the shared KOS parameters.
+        azimuth, elevation: (N,) angles, radians.
+
+    Returns:
+        ``(R, t)``: (N, 3, 3) rotations ``cam_from_obj[:3, :3]`` and the shared (3,) translation.
+    """
+    R_s, _ = _check_object(obj)
+    radius = float(radius_px)
+    if not math.isfinite(radius) or radius <= 0.0:
+        raise field_error(GeometryError, "radius_px", "a positive finite radius", radius)
+    az = np.asarray(azimuth, dtype=np.float64).reshape(-1)
+    el = np.asarray(elevation, dtype=np.float64).reshape(-1)
+    ce = np.cos(el)
+    v = np.stack([ce * np.cos(az), ce * np.sin(az), np.sin(el)], axis=1)
+    # _any_rotation_to_minus_z, row by row.
+    helper = np.where((np.abs(v[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    row0 = np.cross(helper, v)
+    row0 /= np.linalg.norm(row0, axis=1, keepdims=True)
+    row2 = -v
+    row1 = np.cross(row2, row0)
+    R0 = np.stack([row0, row1, row2], axis=1)
+    phi = float(inplane_z) - np.arctan2(R0[:, 1, 2], R0[:, 0, 2])
+    c, s = np.cos(phi), np.sin(phi)
+    Rz = np.zeros((az.size, 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
+    u, w = (float(x) for x in center_px)
+    ray = np.array([(u - camera.cx) / camera.fx, (w - camera.cy) / camera.fy, 1.0])
+    r = ray / np.linalg.norm(ray)
+    R = ray_rotation(r) @ Rz @ R0
+    t = R_s * math.sqrt(1.0 + (camera.focal_px / radius) ** 2) * r
+    return R, t

@@ -78,6 +78,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="HEAD=W",
         help=f"per-head loss factor, repeatable; heads: {', '.join(HEADS)}",
     )
+    parser.add_argument(
+        "--angle-ce",
+        type=float,
+        default=0.0,
+        metavar="W",
+        help="weight of the centre-weighted angle cross-entropy beside the L2 (default 0: L2 only)",
+    )
     parser.add_argument("--seed", type=int, default=0, metavar="S")
     parser.add_argument("--precision", choices=PRECISIONS, default="bf16")
     parser.add_argument("--no-channels-last", action="store_true", help="keep NCHW memory layout")
@@ -111,6 +118,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log-every", type=int, default=10, metavar="N", help="steps between log messages")
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--rerun",
+        default=None,
+        metavar="OUT.rrd",
+        help="record losses, training samples and predictions to a Rerun file",
+    )
+    parser.add_argument(
+        "--rerun-every", type=int, default=50, metavar="N", help="steps between recorded samples (default 50)"
+    )
     parser.add_argument("--json", action="store_true", help="print the result as JSON")
 
 
@@ -157,6 +173,7 @@ def config_from_args(
         lr_decay_every_steps=args.lr_decay_steps,
         weight_decay=args.weight_decay,
         loss_weights=_parse_loss_weights(args.loss_weight),
+        angle_ce=args.angle_ce,
         seed=args.seed,
         precision=args.precision,
         channels_last=not args.no_channels_last,
@@ -236,6 +253,8 @@ def _run(args: argparse.Namespace) -> int:
         train_command=shlex.join(["kosnet", *sys.argv[1:]]),
         data_seeds=data_seeds(args.data, args.split, args.seed),
         progress=not args.no_progress,
+        rerun=args.rerun,
+        rerun_every=args.rerun_every,
     )
     if result.rank != 0:
         return 0

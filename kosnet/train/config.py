@@ -34,6 +34,8 @@ class TrainConfig:
         weight_decay: L2 penalty in Adam. 0 by default: the paper's "0.9" cannot be a weight decay
             (it would shrink every weight by 0.9 * lr per step); see docs/training.md.
         loss_weights: per-head factors on the L2 loss (missing heads weigh 1.0).
+        angle_ce: weight of the centre-weighted angle cross-entropy added beside the L2
+            (``kosnet.train.loss.angle_cross_entropy``); 0 trains with the paper's L2 alone.
         seed: fixes the initial weights, the data order (a function of seed and epoch) and every
             sample's augmentation (a function of seed, epoch and sample index).
         precision: ``"bf16"`` (autocast, weights and optimiser in fp32) or ``"fp32"``.
@@ -58,6 +60,7 @@ class TrainConfig:
     lr_decay_every_steps: int | None = None
     weight_decay: float = 0.0
     loss_weights: dict[str, float] = field(default_factory=dict)
+    angle_ce: float = 0.0
     seed: int = 0
     precision: str = "bf16"
     channels_last: bool = True
@@ -107,6 +110,9 @@ class TrainConfig:
             if not (isinstance(weight, (int, float)) and math.isfinite(weight) and weight >= 0):
                 raise field_error(TrainConfigError, f"loss_weights.{head}", "a finite weight >= 0", weight)
         object.__setattr__(self, "loss_weights", {k: float(v) for k, v in dict(self.loss_weights).items()})
+        if not (isinstance(self.angle_ce, (int, float)) and math.isfinite(self.angle_ce) and self.angle_ce >= 0):
+            raise field_error(TrainConfigError, "angle_ce", "a finite weight >= 0", self.angle_ce)
+        object.__setattr__(self, "angle_ce", float(self.angle_ce))
         if self.precision not in PRECISIONS:
             raise field_error(TrainConfigError, "precision", f"one of {list(PRECISIONS)}", self.precision)
         if self.device not in ("auto", "cpu", "cuda"):

@@ -54,6 +54,7 @@ RESUME_FIELDS = (
     "lr_decay_every_steps",
     "weight_decay",
     "loss_weights",
+    "angle_ce",
     "precision",
 )
 """Settings a resumed run must share with its checkpoint (the others, e.g. steps, may change)."""
@@ -99,12 +100,41 @@ def _build_model(config: TrainConfig) -> nn.Module:
             ("config", config.model_config),
             ("objects", list(config.objects)),
         ):
-            if meta[key] != ours:
+            if meta[key] != ours and not (key == "arch" and _warm_start_arch(meta[key], ours)):
                 raise field_error(
                     TrainConfigError, f"init.{key}", f"{ours!r} (this run's setting)", meta[key]
                 )
-        model.load_state_dict(init_model.state_dict())
+        if meta["arch"] == config.arch:
+            model.load_state_dict(init_model.state_dict())
+        else:
+            copied, fresh = warm_start(model, init_model.state_dict())
+            log.info(
+                "init: %s weights into %s: %d tensors copied, %d new (%s)",
+                meta["arch"],
+                config.arch,
+                len(copied),
+                len(fresh),
+                ", ".join(sorted({k.rsplit(".", 2)[0] for k in fresh})),
+            )
     return model
+
+
+def _warm_start_arch(theirs: str, ours: str) -> bool:
+    """KOSNet KP2 and KP7 share the backbone and branches: either can start the other."""
+    return theirs.startswith("kosnet-") and ours.startswith("kosnet-")
+
+
+def warm_start(model: nn.Module, state: dict[str, torch.Tensor]) -> tuple[list[str], list[str]]:
+    """Copy every tensor of ``state`` whose name and shape ``model`` shares; returns (copied, kept).
+
+    KP2 into KP7 copies the backbone and the four branches; the keypoint stream, whose channel counts
+    differ, keeps its fresh initialisation.
+    """
+    own = model.state_dict()
+    copied = [k for k, v in state.items() if k in own and own[k].shape == v.shape]
+    own.update({k: state[k] for k in copied})
+    model.load_state_dict(own)
+    return copied, [k for k in own if k not in set(copied)]
 
 
 def _check_resume(config: TrainConfig, saved: dict[str, Any]) -> None:
@@ -172,6 +202,8 @@ def train(
     train_command: str | list[str] | None = None,
     data_seeds: Any = None,
     progress: bool = True,
+    rerun: str | Path | None = None,
+    rerun_every: int = 50,
 ) -> TrainResult:
     """Train (or resume training) a network on ``dataset``.
 
@@ -186,6 +218,9 @@ def train(
         train_command: recorded in ``model.json``.
         data_seeds: recorded in ``model.json`` (default: ``dataset.data_seeds`` if it has one).
         progress: show a tqdm bar (rank 0, when stderr is a terminal) with images/s.
+        rerun: a ``.rrd`` file to record losses and samples to (rank 0;
+            :class:`~kosnet.train.recorder.TrainingRecorder`), or None.
+        rerun_every: steps between recorded samples.
 
     Returns:
         A :class:`TrainResult`.
@@ -199,13 +234,15 @@ def train(
     out = Path(out_dir)
     info = init_distributed(config.device)
     try:
-        return _train(config, dataset, out, info, train_command, data_seeds, progress)
+        return _train(config, dataset, out, info, train_command, data_seeds, progress, rerun, rerun_every)
     finally:
         if info.owns_group:
             torch.distributed.destroy_process_group()
 
 
-def _train(config, dataset, out, info, train_command, data_seeds, progress) -> TrainResult:
+def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
+    config, dataset, out, info, train_command, data_seeds, progress, rerun, rerun_every
+) -> TrainResult:
     from tqdm import tqdm
 
     if config.batch_size % info.world_size:
@@ -242,12 +279,14 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
     scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=decay_every, gamma=config.lr_decay)
     step = 0
     window: collections.deque = collections.deque(maxlen=_WINDOW)
+    loss_names: list[str] = []  # per-head entries of the log, fixed by the first step
     if ckpt is not None:
         optimizer.load_state_dict(ckpt["optimizer"])
         scheduler.load_state_dict(ckpt["scheduler"])
         set_rng_state(ckpt["rng"])
         step = int(ckpt["step"])
         window.extend(ckpt.get("metrics", {}).get("window", []))
+        loss_names = list(ckpt.get("metrics", {}).get("loss_names", []))
         if ckpt.get("world_size", 1) != info.world_size:
             log.warning(
                 "resuming a %s-process run on %s processes: the data order changes",
@@ -277,7 +316,12 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
     bf16 = config.precision == "bf16"
     input_size: list[int] | None = None
     log_file = None
+    recorder = None
     if info.is_main:
+        if rerun is not None:
+            from kosnet.train.recorder import TrainingRecorder
+
+            recorder = TrainingRecorder(rerun, config.objects, rerun_every)
         out.mkdir(parents=True, exist_ok=True)
         _truncate_log(out / LOG, step)
         log_file = open(out / LOG, "a")  # noqa: SIM115 (closed in finally)
@@ -307,7 +351,7 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
                 "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(),
                 "rng": get_rng_state(),
-                "metrics": {"window": list(window)},
+                "metrics": {"window": list(window), "loss_names": loss_names},
             },
         )
 
@@ -333,7 +377,7 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
                     outputs = ddp_model(image)
                 if step == start_step:
                     check_batch(batch, outputs, heads)
-                loss, per_head = belief_loss(outputs, batch, config.loss_weights)
+                loss, per_head = belief_loss(outputs, batch, config.loss_weights, config.angle_ce)
                 if not torch.isfinite(loss):
                     raise TrainingError(
                         f"loss: expected a finite value, found {loss.item()} at step {step} "
@@ -356,6 +400,7 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
                 tick = now
                 throughput.append(images_per_s)
                 window.append(values)
+                loss_names = list(per_head)
                 if log_file is not None:
                     record = {
                         "step": step,
@@ -367,6 +412,15 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
                     }
                     log_file.write(json.dumps(record) + "\n")
                     log_file.flush()
+                if recorder is not None:
+                    recorder.step(
+                        step,
+                        {"loss": values[0], **dict(zip(per_head, values[1:], strict=True))},
+                        lr,
+                        images_per_s,
+                        batch,
+                        outputs,
+                    )
                 bar.update(config.batch_size)
                 bar.set_postfix(loss=f"{values[0]:.4g}", refresh=False)
                 if step % config.log_every == 0 or step == total:
@@ -387,8 +441,10 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
         bar.close()
         if log_file is not None:
             log_file.close()
+        if recorder is not None:
+            recorder.close()
 
-    metrics = _metrics(window, heads, step, steps_per_epoch, config.batch_size, throughput)
+    metrics = _metrics(window, loss_names, step, steps_per_epoch, config.batch_size, throughput)
     if info.is_main:
         if input_size is None:  # resumed at or past the end: read the size from one sample
             sample = dataset[0]["image"]
@@ -409,14 +465,14 @@ def _train(config, dataset, out, info, train_command, data_seeds, progress) -> T
     )
 
 
-def _metrics(window, heads, step, steps_per_epoch, batch_size, throughput) -> dict[str, Any]:
+def _metrics(window, loss_names, step, steps_per_epoch, batch_size, throughput) -> dict[str, Any]:
     metrics: dict[str, Any] = {"steps": step, "epochs": step / steps_per_epoch, "images": step * batch_size}
     if window:
         rows = list(window)
         mean = [sum(col) / len(rows) for col in zip(*rows, strict=True)]
         metrics["final_loss"] = mean[0]
-        if len(mean) == len(heads) + 1:
-            metrics["final_losses"] = dict(zip(heads, mean[1:], strict=True))
+        if len(mean) == len(loss_names) + 1:
+            metrics["final_losses"] = dict(zip(loss_names, mean[1:], strict=True))
     if len(throughput) > 1:
         tail = throughput[1:]  # the first step includes warm-up
         metrics["images_per_s"] = sum(tail) / len(tail)

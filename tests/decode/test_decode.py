@@ -9,6 +9,7 @@ from kosnet.data.targets import InstanceTarget, TargetConfig, dope_targets, kosn
 from kosnet.decode import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
 from kosnet.decode.dope import decode_dope
 from kosnet.geometry import CameraIntrinsics, kos_from_pose
+from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
 from kosnet.geometry.se3 import local, rotation_angle
 from kosnet.objects import load_object
 from kosnet.schema import parse_detections
@@ -147,3 +148,63 @@ def test_a_blob_centred_between_cells_is_one_peak():
     assert len(peaks) == 1
     assert peaks[0].x == pytest.approx(7.5, abs=1e-6) and peaks[0].y == pytest.approx(7.5, abs=1e-6)
     assert len(decode_kosnet(maps, [mug], cam)) == 1
+
+
+def _flatten(maps, head):
+    """Replace a head's angle volume by the centre belief times a flat histogram (an unlearned angle)."""
+    vol = maps[head]
+    maps = dict(maps)
+    maps[head] = np.repeat(vol.max(axis=0, keepdims=True), vol.shape[0], axis=0)
+    return maps
+
+
+@pytest.mark.parametrize("azimuth", [30.0, 95.0, 250.0])
+def test_kp7_handle_keypoint_recovers_an_unlearned_azimuth(azimuth):
+    from kosnet.geometry import kos_from_pose
+
+    mug = load_object("mug")
+    T = mug_pose(azimuth_deg=azimuth, elevation_deg=20.0)
+    maps, objs = oracle_maps([(mug, T)], keypoints=7)
+    flat = _flatten(maps, "azimuth")
+    (kp7,) = decode_kosnet(flat, objs, CAM)
+    truth = math.degrees(kos_from_pose(T, CAM, mug).azimuth)
+    got = math.degrees(LogDensity(kp7.azimuth_hist, circular_bins(72)).peak[0])
+    assert abs((got - truth + 180) % 360 - 180) < 6.0, (got, truth)
+    assert math.degrees(rotation_angle(kp7.cam_from_object[:3, :3], T[:3, :3])) < 8.0
+    # KP2 on the same maps has nothing to say: its azimuth histogram stays flat.
+    kp2_maps = dict(flat, keypoints=flat["keypoints"][:2], links=flat["links"][:2])
+    (kp2,) = decode_kosnet(kp2_maps, objs, CAM)
+    assert np.ptp(kp2.azimuth_hist) < 1e-6 * kp2.azimuth_hist.max()
+
+
+def test_kp7_leaves_a_symmetric_objects_azimuth_to_the_network():
+    """The plate's +-x, +-y crossings are undefined (free rotation about z): they must not move its azimuth."""
+    plate = load_object("plate")
+    T = mug_pose(azimuth_deg=60.0, elevation_deg=35.0)
+    maps, objs = oracle_maps([(plate, T)], keypoints=7)
+    maps["keypoints"][2:6] = np.roll(maps["keypoints"][2:6], 3, axis=2)  # misplaced crossings
+    (kp7,) = decode_kosnet(maps, objs, CAM)
+    kp2_maps = dict(maps, keypoints=maps["keypoints"][:2], links=maps["links"][:2])
+    (kp2,) = decode_kosnet(kp2_maps, objs, CAM)
+    np.testing.assert_allclose(kp7.azimuth_hist, kp2.azimuth_hist, rtol=1e-6)
+
+
+@pytest.mark.parametrize("elevation", [50.0, 65.0, -45.0])
+def test_north_arm_sharpens_a_broad_elevation(elevation):
+    """A broad elevation histogram (std 30 deg, right sign): the MAP takes the north point's arm length.
+
+    The arm is f h cos(el) / z, so it measures the elevation well away from 0 (here about 6 deg at 1 sigma
+    for a 25-px arm); near el = 0 it says little, and the histogram decides.
+    """
+    mug = load_object("mug")
+    T = mug_pose(azimuth_deg=70.0, elevation_deg=elevation, distance=0.3, shift=(0.01, 0.0))
+    stds = {"elevation": math.radians(30), "azimuth": math.radians(4), "inplane_x": math.radians(4)}
+    maps, objs = oracle_maps([(mug, T)], keypoints=2, stds=stds)
+    # Shift the broad histogram's peak by 12 deg (about 2 bins) from the truth.
+    maps["elevation"] = np.roll(maps["elevation"], 2 if elevation < 0 else -2, axis=0)
+    (det,) = decode_kosnet(maps, objs, CAM)
+    from kosnet.geometry import kos_from_pose
+
+    got = math.degrees(kos_from_pose(det.cam_from_object, CAM, mug).elevation)
+    peak = math.degrees(LogDensity(det.elevation_hist, elevation_bins(36)).peak[0])
+    assert abs(got - elevation) < 4.0 and abs(got - elevation) < abs(peak - elevation) - 4.0, (got, peak)

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from kosnet.errors import GeometryError
-from kosnet.geometry import KOS_ROWS, kos_from_pose, kos_jacobian, pose_from_kos
+from kosnet.geometry import KOS_ROWS, CameraIntrinsics, KOSParams, kos_from_pose, kos_jacobian, pose_from_kos
 from kosnet.geometry.kos import viewpoint_vector
 from kosnet.objects import load_object
 from tests.helpers import default_camera, look_at_pose, numerical_jacobian, random_pose_in_view
@@ -209,3 +209,30 @@ def test_jacobian_matches_central_differences():
         scale = np.maximum(1.0, np.abs(Jn[rows]))
         np.testing.assert_allclose(J[rows] / scale, Jn[rows] / scale, atol=2e-6)
     assert np.all(np.isfinite(kos_jacobian(look_at_pose(np.array([0.0, 0.0, 1.0]), 0.6), CAM, MUG)))
+
+
+def test_batched_poses_match_pose_from_kos():
+    from kosnet.geometry.kos import poses_from_kos_z
+    from kosnet.objects import load_object
+
+    rng = np.random.default_rng(3)
+    mug = load_object("mug")
+    camera = CameraIntrinsics(160.0, 150.0, 60.0, 66.0, 128, 128)
+    az = rng.uniform(0, 2 * np.pi, 50)
+    el = np.concatenate([rng.uniform(-1.5, 1.5, 48), [np.pi / 2 - 1e-9, -np.pi / 2 + 1e-9]])
+    center, radius, inplane_z = np.array([40.0, 90.0]), 17.0, 2.1
+    R, t = poses_from_kos_z(center, radius, inplane_z, az, el, camera, mug)
+    for i in range(az.size):
+        params = KOSParams(
+            center_px=center,
+            north_px=center,
+            radius_px=radius,
+            distance=0.0,
+            azimuth=az[i],
+            elevation=el[i],
+            inplane_x=0.0,
+            inplane_z=inplane_z,
+        )
+        T = pose_from_kos(params, camera, mug, inplane="z")
+        np.testing.assert_allclose(R[i], T[:3, :3], atol=1e-12)
+        np.testing.assert_allclose(t, T[:3, 3], atol=1e-12)

@@ -96,12 +96,41 @@ def test_init_fine_tunes_from_trained_weights(tmp_path):
             assert torch.allclose(value, b[key], atol=1e-6), key
     with pytest.raises(TrainConfigError) as err:
         train(
-            TrainConfig(arch="kosnet-kp7", steps=1, batch_size=2, init=str(weights)),
-            data,
+            TrainConfig(arch="dope", steps=1, batch_size=2, init=str(weights)),
+            SyntheticKosDataset(4, (32, 32), "dope"),
             tmp_path / "x",
             progress=False,
         )
     assert err.value.field == "init.arch"
+
+
+def test_kp2_weights_warm_start_kp7(tmp_path):
+    data = SyntheticKosDataset(4, (32, 32), "kosnet-kp2")
+    first = train(
+        TrainConfig(steps=2, batch_size=2, precision="fp32"), data, tmp_path / "kp2", progress=False
+    )
+    kp7 = train(
+        TrainConfig(
+            arch="kosnet-kp7",
+            steps=1,
+            batch_size=2,
+            precision="fp32",
+            lr=1e-12,
+            init=str(tmp_path / "kp2" / "model.safetensors"),
+        ),
+        SyntheticKosDataset(4, (32, 32), "kosnet-kp7"),
+        tmp_path / "kp7",
+        progress=False,
+    )
+    a, b = first.model.state_dict(), kp7.model.state_dict()
+    shared = [k for k in a if k in b and a[k].shape == b[k].shape and a[k].is_floating_point()]
+    assert any(k.startswith("backbone.") for k in shared) and any(k.startswith("stages.azimuth.") for k in shared)
+    for key in shared:
+        if "running" not in key:
+            assert torch.allclose(a[key], b[key], atol=1e-6), key
+    # The keypoint stream's output layers differ in shape (2 vs 7 maps): fresh, not copied.
+    fresh = [k for k in b if k not in a or a[k].shape != b[k].shape]
+    assert fresh and all(k.startswith(("stages.keypoints.", "stages.links.")) for k in fresh)
 
 
 def test_model_json_and_files(tmp_path):
@@ -205,3 +234,39 @@ def test_datasets_with_set_epoch_see_the_sample_epoch():
 
     data = SeededSamples(EpochDataset())
     assert data[(0, 5, 1)] == 5 and data[(2, 7, 1)] == 7
+
+
+def test_rerun_recording_holds_losses_samples_and_histograms(tmp_path):
+    from tests.rrd import read_column, read_entities
+
+    data = SyntheticKosDataset(4, (32, 32), "kosnet-kp2", objects=("mug", "plate"))
+    config = TrainConfig(
+        objects=("mug", "plate"), steps=4, batch_size=2, precision="fp32", angle_ce=0.5
+    )
+    rrd = tmp_path / "train.rrd"
+    train(config, data, tmp_path / "run", progress=False, rerun=rrd, rerun_every=2)
+    assert rrd.is_file() and not (tmp_path / "train.rrd.partial").exists()
+    e = read_entities(rrd)
+    for series in ("train/loss", "train/loss/keypoints", "train/loss/azimuth_ce", "train/lr"):
+        assert len(read_column(rrd, f"/{series}", "Scalars:scalars")) == 4, series
+    losses = [v[0] for v in read_column(rrd, "/train/loss", "Scalars:scalars")]
+    logged = [r["loss"] for r in _log(tmp_path / "run")]
+    assert losses == pytest.approx(logged, rel=1e-6)
+    for obj in ("mug", "plate"):
+        for source in ("target", "pred"):
+            for key in ("center", "north", "circle"):
+                assert "Image:buffer" in e[f"/sample/{obj}/{source}/{key}"], (obj, source, key)
+        assert "BarChart:values" in e[f"/charts/{obj}/azimuth_pred"]
+        target = read_column(rrd, f"/charts/{obj}/azimuth_target", "BarChart:values")
+        assert len(target) == 2  # steps 2 and 4
+        assert max(target[0][0]["buffer"]) == pytest.approx(1.0, abs=0.1)  # read at the centre peak
+    assert "Image:buffer" in e["/sample/image"]
+
+
+def test_rerun_every_must_be_positive(tmp_path):
+    from kosnet.errors import KosnetError
+
+    data = SyntheticKosDataset(2, (32, 32), "dope")
+    config = TrainConfig(arch="dope", steps=1, batch_size=2, precision="fp32")
+    with pytest.raises(KosnetError, match="rerun_every"):
+        train(config, data, tmp_path, progress=False, rerun=tmp_path / "x.rrd", rerun_every=0)
