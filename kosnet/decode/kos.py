@@ -119,7 +119,34 @@ def _radius(circle: np.ndarray, x: float, y: float, cfg: DecodeConfig) -> tuple[
     var = float(wts @ (radii[near] - r_cells) ** 2 / wts.sum()) if wts.sum() > 0 else 0.0
     ideal = _ideal_ring_var(cfg.ring_sigma_cells)
     std_px = math.sqrt(max(var - ideal, 0.0)) * cfg.stride
+    r_cells = _fit_ring(circle, x, y, r_cells, cfg.ring_sigma_cells)
     return r_cells * cfg.stride, max(std_px, cfg.min_radius_std_px)
+
+
+def _fit_ring(circle: np.ndarray, x: float, y: float, r0: float, sigma: float) -> float:
+    """The ring radius (cells) whose template best matches the map near ``r0`` (normalised correlation).
+
+    The template is the target's own ring, exp(-(rho - r)^2 / 2 sigma^2) sampled on the cell grid, so
+    an exact target gives its radius back; the profile peak alone is biased by the coarse grid (about
+    -2% at 2-5 cells). Cells beyond 1.5 r0 + 3 sigma (other instances' rings) are left out.
+    """
+    h, w = circle.shape
+    ys, xs = np.mgrid[0:h, 0:w]
+    rho = np.hypot(xs - x, ys - y)
+    near = rho <= 1.5 * r0 + 3.0 * sigma
+    rho, m = rho[near], np.clip(circle[near], 0.0, None)
+    if m.sum() <= 0.0:
+        return r0
+    radii = r0 * np.linspace(0.7, 1.3, 121)
+    K = np.exp(-((rho[None, :] - radii[:, None]) ** 2) / (2.0 * sigma * sigma))
+    score = (K @ m) / np.sqrt((K * K).sum(axis=1))
+    k = int(np.argmax(score))
+    if 0 < k < radii.size - 1:  # parabola through the three best
+        a, b, c = score[k - 1], score[k], score[k + 1]
+        den = a - 2 * b + c
+        if den < 0:
+            return float(radii[k] + 0.5 * (a - c) / den * (radii[1] - radii[0]))
+    return float(radii[k])
 
 
 def _ideal_ring_var(sigma: float) -> float:

@@ -208,3 +208,23 @@ def test_north_arm_sharpens_a_broad_elevation(elevation):
     got = math.degrees(kos_from_pose(det.cam_from_object, CAM, mug).elevation)
     peak = math.degrees(LogDensity(det.elevation_hist, elevation_bins(36)).peak[0])
     assert abs(got - elevation) < 4.0 and abs(got - elevation) < abs(peak - elevation) - 4.0, (got, peak)
+
+
+def test_radius_of_an_exact_ring_is_unbiased():
+    """The ring fit gives an exact target's radius back (the profile peak alone was about 2% short)."""
+    from kosnet.geometry import kos_from_pose
+
+    mug = load_object("mug")
+    rng = np.random.default_rng(0)
+    errors = []
+    for _ in range(12):
+        T = mug_pose(
+            azimuth_deg=rng.uniform(0, 360),
+            elevation_deg=rng.uniform(-60, 60),
+            distance=rng.uniform(0.3, 0.9),
+            shift=tuple(rng.uniform(-0.05, 0.05, 2)),
+        )
+        maps, objs = oracle_maps([(mug, T)])
+        (det,) = decode_kosnet(maps, objs, CAM)
+        errors.append(det.radius_px / kos_from_pose(T, CAM, mug).radius_px - 1.0)
+    assert np.max(np.abs(errors)) < 1e-3, errors

@@ -164,3 +164,25 @@ def test_steps_and_epochs_are_exclusive():
         _parse(["--data", "d", "--out", "o", "--steps", "1", "--epochs", "2"])
     args = _parse(["--data", "d", "--out", "o"])
     assert cli.config_from_args(args, ("mug",), None).epochs == 60.0
+
+
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [(["--angle-ce", "-1"], "angle_ce"), (["--angle-ce", "nan"], "angle_ce"), (["--rerun-every", "0"], "rerun_every")],
+)
+def test_bad_angle_ce_and_rerun_every_are_one_line_errors(tmp_path, fake_dataset, capsys, extra, field):
+    argv = ["--data", "d", "--out", str(tmp_path / "o"), "--steps", "1", "--batch-size", "2"]
+    argv += ["--input-size", "32x32", "--no-progress", "--rerun", str(tmp_path / "t.rrd"), *extra]
+    assert cli.run(_parse(argv)) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and field in err, err
+
+
+def test_angle_ce_and_rerun_reach_the_run(tmp_path, fake_dataset, capsys):
+    out, rrd = tmp_path / "o", tmp_path / "t.rrd"
+    argv = ["--data", "d", "--out", str(out), "--steps", "2", "--batch-size", "2", "--input-size", "32x32"]
+    argv += ["--no-progress", "--angle-ce", "0.5", "--rerun", str(rrd), "--rerun-every", "1"]
+    assert cli.run(_parse(argv)) == 0
+    meta = json.loads((out / "model.json").read_text())
+    assert meta["train_config"]["angle_ce"] == 0.5
+    assert "azimuth_ce" in meta["metrics"]["final_losses"] and rrd.is_file()
