@@ -67,6 +67,43 @@ def _table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def targets(results: dict[str, list[dict]]) -> list[dict]:
+    """The performance targets (issue 12) checked against this run's rows: one row per target.
+
+    Each row: ``what``, ``measured`` (a number), ``target`` (text) and ``met`` (bool). Suites that
+    were not run give no rows.
+    """
+    out: list[dict] = []
+
+    def add(what: str, value: float, target: str, met: bool) -> None:
+        out.append({"what": what, "measured": float(value), "target": target, "met": bool(met)})
+
+    for r in results.get("render", []):
+        if r.get("name") == "render":
+            size = f"{r['width']}x{r['height']}"
+            add(f"renderer / bare loop, {size}", r["ratio"], ">= 0.6", r["ratio"] >= 0.6)
+            if (r["width"], r["height"]) == (128, 128):
+                add("renderer images/s, 128x128", r["images_per_s"], ">= 300", r["images_per_s"] >= 300)
+    for r in results.get("uncertainty", [])[:1]:
+        add("renders per FD sample", r["renders_per_sample"], "<= 15", r["renders_per_sample"] <= 15)
+    for r in results.get("data", []):
+        if r.get("name") == "render_dataset" and r.get("workers") == 1:
+            v = r["images_per_s_per_worker"]
+            add(f"data generation img/s per worker ({r['mode']})", v, ">= 5", v >= 5)
+    for r in results.get("model", []):
+        if r.get("kind") == "target":
+            text = ">= 30% of fp32 matmul" if "flop_rate" in r["name"] else ">= 3x"
+            add(r["name"], r["value"], text, r["met"])
+    for r in results.get("fusion", []):
+        if r.get("name") == "fuse_4_views":
+            add("fusion, 4 views, median ms", r["histogram_ms"], "<= 20 ms", r["histogram_ms"] <= 20)
+        if r.get("name", "").startswith("track_") and "growth" in r:
+            motion = r["name"][len("track_") :]
+            add(f"tracker update ({motion}), median ms", r["median_update_ms"], "<= 5 ms", r["median_update_ms"] <= 5)
+            add(f"tracker growth ({motion}), 1000 frames", r["growth"], "<= 1.5x", r["growth"] <= 1.5)
+    return out
+
+
 def write_docs(
     path: Path, results: dict[str, list[dict]], info: dict[str, object], argv: list[str], seconds: float
 ) -> None:
@@ -89,6 +126,10 @@ def write_docs(
         "\n".join(f"- {k}: {v}" for k, v in info.items()),
         "",
         intro,
+        "## Targets",
+        "",
+        _table([{**t, "met": "met" if t["met"] else "**not met**"} for t in targets(results)]),
+        "",
     ]
     for name, rows in results.items():
         parts += [f"## {name}", "", _table(rows) if rows else "(no rows)", ""]
@@ -125,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         for r in rows:
             print("  " + ", ".join(f"{k}={_fmt(v)}" for k, v in r.items() if not isinstance(v, dict)))
     seconds = time.perf_counter() - start
+    print("\n== targets")
+    for t in targets(results):
+        print(f"  {t['what']}: {_fmt(t['measured'])} (target {t['target']}): {'met' if t['met'] else 'NOT MET'}")
     if args.json:
         Path(args.json).write_text(
             json.dumps({"machine": info, "results": results, "seconds": seconds}, indent=2, default=str)

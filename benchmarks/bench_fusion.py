@@ -12,6 +12,10 @@ The tracking rows time ``Tracker.update`` over a
 two-camera sequence: the median per-frame cost, and the ratio of the median over the last 100 frames
 to that over frames 50-150 of 1000 (the growth).
 
+The relinearisation rows (``--only relinearize``) run the constant-velocity tracker over 300 frames
+with several iSAM2 relinearisation thresholds (pose / velocity) and report the median update time and
+the median rotation and translation errors against the simulated truth (docs/tracking.md).
+
 The comparison rows (``--only comparison``) set the histogram likelihood beside the Gaussian priors on
 the same scenes: clean views, two hidden-handle views and one seeing view, all three hidden, and the
 symmetric can (the table in docs/fusion.md).
@@ -216,21 +220,70 @@ def run_tracking(quick: bool = False) -> list[dict[str, Any]]:
     return rows
 
 
+RELINEARIZE_THRESHOLDS = ((0.01, 0.1), (0.02, 0.3), (0.03, 0.3))
+"""(pose, velocity) iSAM2 relinearisation thresholds compared by :func:`run_relinearize`."""
+
+
+def run_relinearize(quick: bool = False) -> list[dict[str, Any]]:
+    """Constant-velocity tracking cost and accuracy for each of ``RELINEARIZE_THRESHOLDS``."""
+    from fusion import Tracker
+    from fusion.simulate import simulate_sequence
+    from fusion.tracking import TrackerConfig
+    from kosnet.geometry.se3 import rotation_angle
+    from kosnet.objects import load_object
+    from kosnet.schema import parse_views
+
+    mug = load_object("mug")
+    n_frames = 150 if quick else 300
+    seq = simulate_sequence(mug, n_frames, np.random.default_rng(5), n_cameras=2, gap_frames=())
+    frames = [(f["t"], parse_views(f["views"])) for f in seq.frames]
+    rows = []
+    for pose_thr, vel_thr in RELINEARIZE_THRESHOLDS:
+        config = TrackerConfig(relinearize_threshold=pose_thr, relinearize_velocity_threshold=vel_thr)
+        tracker = Tracker(motion="constant_velocity", config=config)
+        cpu, rot, trans = [], [], []
+        for i, (t, views) in enumerate(frames):
+            c0 = time.process_time()
+            est = tracker.update(t, views)
+            cpu.append(time.process_time() - c0)
+            truth = seq.truth[i].get("mug")
+            if truth is not None and "mug" in est:
+                T = np.asarray(est["mug"].world_from_object)
+                rot.append(float(np.degrees(rotation_angle(T[:3, :3], truth[:3, :3]))))
+                trans.append(1e3 * float(np.linalg.norm(T[:3, 3] - truth[:3, 3])))
+        rows.append(
+            {
+                "name": "track_relinearize",
+                "pose_threshold": pose_thr,
+                "velocity_threshold": vel_thr,
+                "frames": n_frames,
+                "median_update_cpu_ms": 1e3 * statistics.median(cpu[10:]),
+                "median_rotation_error_deg": statistics.median(rot),
+                "median_translation_error_mm": statistics.median(trans),
+            }
+        )
+    return rows
+
+
 def run(quick: bool = False) -> list[dict[str, Any]]:
-    """All fusion, tracking and likelihood-comparison rows (see the module docstring)."""
-    return run_fusion(quick) + run_tracking(quick) + run_comparison(quick)
+    """All fusion, tracking, relinearisation and likelihood-comparison rows (see the module docstring)."""
+    return run_fusion(quick) + run_tracking(quick) + run_relinearize(quick) + run_comparison(quick)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer scenes and frames")
     parser.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    parser.add_argument("--only", choices=("fusion", "tracking", "comparison"), help="run one part")
+    parser.add_argument(
+        "--only", choices=("fusion", "tracking", "relinearize", "comparison"), help="run one part"
+    )
     args = parser.parse_args(argv)
     if args.only == "fusion":
         rows = run_fusion(args.quick)
     elif args.only == "tracking":
         rows = run_tracking(args.quick)
+    elif args.only == "relinearize":
+        rows = run_relinearize(args.quick)
     elif args.only == "comparison":
         rows = run_comparison(args.quick)
     else:

@@ -75,7 +75,10 @@ class TrackerConfig:
         initial_velocity_rot_rad, initial_velocity_m: prior spread of a new track's velocity (per s).
         reinit_after_s: a track unseen for longer restarts from its next detection.
         drop_after_s: a track unseen for longer is deleted (None: never).
-        relinearize_threshold: iSAM2's relinearisation threshold for poses (PITFALLS: 0.003 - 0.01).
+        relinearize_threshold: iSAM2's relinearisation threshold for poses (rad, m). PITFALLS
+            suggests 0.003 - 0.01; 0.02 gave the same median errors here (1.83 deg / 1.43 mm over 300
+            frames, two cameras, constant velocity) at about 15% less time per update
+            (docs/tracking.md).
         relinearize_velocity_threshold: the same for velocities (rad/s, m/s): they move more per frame,
             and relinearising every constant-velocity factor at each update costs milliseconds.
         switch_trigger_nats: excess robust NLL per detection at the prediction above which the frame's
@@ -100,8 +103,8 @@ class TrackerConfig:
     initial_velocity_m: float = 0.3
     reinit_after_s: float = 1.0
     drop_after_s: float | None = None
-    relinearize_threshold: float = 0.01
-    relinearize_velocity_threshold: float = 0.1
+    relinearize_threshold: float = 0.02
+    relinearize_velocity_threshold: float = 0.3
     switch_trigger_nats: float = 12.0
     switch_margin_nats: float = 6.0
     reinit_after_frames: int = 3

@@ -270,3 +270,17 @@ def test_rerun_every_must_be_positive(tmp_path):
     config = TrainConfig(arch="dope", steps=1, batch_size=2, precision="fp32")
     with pytest.raises(KosnetError, match="rerun_every"):
         train(config, data, tmp_path, progress=False, rerun=tmp_path / "x.rrd", rerun_every=0)
+
+
+def test_rerun_recording_of_a_dope_run_holds_its_maps(tmp_path):
+    from tests.rrd import read_entities
+
+    data = SyntheticKosDataset(2, (32, 32), "dope")
+    rrd = tmp_path / "dope.rrd"
+    train(TrainConfig(arch="dope", steps=2, batch_size=2, precision="fp32"), data, tmp_path / "r", progress=False, rerun=rrd, rerun_every=1)
+    e = read_entities(rrd)
+    for source in ("target", "pred"):
+        for key in ("centroid", "corners"):
+            assert "Image:buffer" in e[f"/sample/mug/{source}/{key}"]
+    assert not any(k.startswith("/charts/") for k in e)  # DOPE has no histograms
+    assert "/train/loss/beliefs" in e
