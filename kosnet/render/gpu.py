@@ -38,6 +38,7 @@ class MeshBuffers:
     triangles: int
     nbytes: int
     content_hash: int
+    normal_spread_rad: float  # 95th percentile over faces of the largest angle between its vertex normals
     mesh: Any  # kept alive so that id() is not reused while cached
     vaos: dict = field(default_factory=dict)  # program key -> vertex array
 
@@ -46,6 +47,17 @@ class MeshBuffers:
             vao.release()
         self.vbo.release()
         self.ibo.release()
+
+
+def normal_spread(verts: np.ndarray, faces: np.ndarray) -> float:
+    """How much the shading normal turns across a triangle: the 95th percentile, over faces, of the
+    largest angle (radians) between two of its vertex normals (``verts`` as from :func:`mesh_arrays`)."""
+    if len(faces) == 0:
+        return 0.0
+    n = verts[:, 3:6].astype(np.float64)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    cos = [np.einsum("ij,ij->i", n[faces[:, a]], n[faces[:, b]]) for a, b in ((0, 1), (1, 2), (0, 2))]
+    return float(np.percentile(np.arccos(np.clip(np.min(cos, axis=0), -1.0, 1.0)), 95))
 
 
 def mesh_arrays(mesh: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -190,7 +202,9 @@ class GLState:
         radius = float(np.sqrt(((v - center) ** 2).sum(axis=1).max()))
         closed = bool(mesh.is_volume)
         nbytes = verts.nbytes + faces.nbytes
-        buf = MeshBuffers(vbo, ibo, center, radius, closed, len(faces), nbytes, content_hash, mesh)
+        buf = MeshBuffers(
+            vbo, ibo, center, radius, closed, len(faces), nbytes, content_hash, normal_spread(verts, faces), mesh
+        )
         self._meshes.put(key, buf, nbytes)
         return buf
 

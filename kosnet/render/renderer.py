@@ -127,9 +127,12 @@ def _check_ssaa(value: Any, name: str = "ssaa") -> int:
 
 
 _SHADING_MODES = ("auto", "pixel", "vertex")
-# "auto" shades per vertex when an object's triangles are this small on screen (px^2, on average)
-# and its specular lobe this wide (GGX roughness): glossier lobes fall between vertex normals.
-AUTO_VERTEX_SHADING_MAX_TRIANGLE_PX2 = 4.0
+# "auto" shades per vertex when the shading inputs barely change across a triangle: the normal turns by
+# at most this much (95th percentile over faces), the view direction by at most this much (a triangle's
+# angular size from the camera), and the specular lobe is this wide (GGX roughness): glossier lobes fall
+# between vertex normals. Gouraud is then within a few levels of per-pixel shading (docs/rendering.md).
+AUTO_VERTEX_SHADING_MAX_NORMAL_SPREAD_RAD = math.radians(10.0)
+AUTO_VERTEX_SHADING_MAX_TRIANGLE_RAD = math.radians(10.0)
 AUTO_VERTEX_SHADING_MIN_ROUGHNESS = 0.5
 
 
@@ -351,13 +354,16 @@ class Renderer:
             return SHADE_VERTEX if self._shading == "vertex" else SHADE_PIXEL
         if roughness < AUTO_VERTEX_SHADING_MIN_ROUGHNESS:
             return SHADE_PIXEL
+        if buf.normal_spread_rad > AUTO_VERTEX_SHADING_MAX_NORMAL_SPREAD_RAD:
+            return SHADE_PIXEL  # a coarse curved mesh: highlights would be cut into facets
         z = float(pose[2, :3] @ buf.center + pose[2, 3])
         if z <= buf.radius:
             return SHADE_PIXEL  # the camera is close to or inside the object: no estimate
-        r_px = self._camera.focal_px * buf.radius / math.sqrt(z * z - buf.radius * buf.radius)
+        # A triangle's angular size: the object's solid angle shared by its visible triangles.
+        half_angle = math.asin(buf.radius / z)
         visible_triangles = max(1.0, buf.triangles / (2.0 if buf.closed else 1.0))
-        area_per_triangle = math.pi * r_px * r_px / visible_triangles
-        return SHADE_VERTEX if area_per_triangle <= AUTO_VERTEX_SHADING_MAX_TRIANGLE_PX2 else SHADE_PIXEL
+        triangle_rad = math.sqrt(2.0 * math.pi * half_angle * half_angle / visible_triangles)
+        return SHADE_VERTEX if triangle_rad <= AUTO_VERTEX_SHADING_MAX_TRIANGLE_RAD else SHADE_PIXEL
 
     def _camera_proj(self, scale: int, near: float, far: float) -> _Projection:
         """The projection of the ``scale`` x supersampled image, as GLSL (column-major) bytes."""

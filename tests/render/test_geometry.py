@@ -129,10 +129,17 @@ def test_camera_inside_nothing_visible_and_object_behind(camera, sphere):
 
 def test_auto_shading_rate(camera, torus, torus_pose):
     r = Renderer(camera)
-    assert r.shading_rate(SceneObject(torus, torus_pose)) == "vertex"  # ~1 px^2 triangles, roughness 0.5
+    assert r.shading_rate(SceneObject(torus, torus_pose)) == "vertex"  # dense and smooth, roughness 0.5
     glossy = SceneObject(torus, torus_pose, material=Material(roughness=0.2))
     assert r.shading_rate(glossy) == "pixel"  # a narrow lobe falls between vertex normals
-    box = SceneObject(trimesh.creation.box((0.1, 0.1, 0.1)), torus_pose)
-    assert r.shading_rate(box) == "pixel"  # large triangles
+    near = torus_pose.copy()
+    near[2, 3] = 0.25
+    box = SceneObject(trimesh.creation.box((0.1, 0.1, 0.1)), near)
+    assert r.shading_rate(box) == "pixel"  # a face spans about 20 deg of view directions
+    far = torus_pose.copy()
+    far[2, 3] = 3.0
+    assert r.shading_rate(SceneObject(box.mesh, far)) == "vertex"  # the same box, 3 m away
+    coarse = SceneObject(trimesh.creation.icosphere(subdivisions=1, radius=0.05), torus_pose)
+    assert r.shading_rate(coarse) == "pixel"  # normals turn by about 30 deg across a face
     assert Renderer(camera, shading="vertex").shading_rate(box) == "vertex"
     assert Renderer(camera, shading="pixel").shading_rate(SceneObject(torus, torus_pose)) == "pixel"

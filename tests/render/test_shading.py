@@ -198,3 +198,26 @@ def test_object_models_render_in_their_colour(camera):
     on = res.rgb[res.instance == 0].astype(int)
     assert len(on) > 200
     assert np.abs(on - np.round(np.array(mug.color) * 255)).max() <= 1
+
+
+@pytest.mark.parametrize(("size", "light"), [((640, 480), "sun"), ((400, 400), "point")])
+def test_auto_vertex_shading_matches_per_pixel_where_it_is_chosen(torus, size, light):
+    """Where "auto" picks Gouraud (dense smooth rough mesh), it is within a few levels of per-pixel GGX."""
+    W, H = size
+    f = 1.1 * max(W, H)
+    cam = CameraIntrinsics(f, f, (W - 1) / 2, (H - 1) / 2, W, H)
+    lights = (
+        [DirectionalLight(direction=(-0.3, 0.5, 1.0), color=(1.0, 0.95, 0.9), intensity=1.2)]
+        if light == "sun"
+        else [PointLight(position=(0.2, -0.2, 0.1), color=(1.0, 1.0, 1.0), intensity=0.15)]
+    )
+    obj = SceneObject(torus, make_pose((0.9, 0.3, 0.2), (0.0, 0.0, 0.45)), color=(0.8, 0.4, 0.2), material=Material(roughness=0.5))
+    scene = Scene([obj], background=(0.2, 0.3, 0.4), lights=lights)
+    auto = Renderer(cam)
+    assert auto.shading_rate(obj) == "vertex"
+    a, b = auto.render(scene), Renderer(cam, shading="pixel").render(scene)
+    mask = a.instance >= 0
+    diff = a.rgb[mask].astype(np.float64) - b.rgb[mask].astype(np.float64)
+    psnr = 10 * np.log10(255.0**2 / max(float((diff**2).mean()), 1e-12))
+    assert 40 < a.rgb[mask].mean() < 215  # lit, not black or saturated
+    assert psnr >= 45.0 and np.abs(diff).max() <= 16, (psnr, np.abs(diff).max())
