@@ -86,11 +86,14 @@ class _Targets:
     def depth_id(self) -> Any:
         return self._tex("depth_id", 1, 2, "f4")
 
+    def depth_f(self) -> Any:
+        return self._tex("depth_f", 1, 1, "f4")
+
     def full(self) -> Any:
-        """Native: [rgb8, (depth, id)] + depth buffer (the one-pass path)."""
+        """Native: [rgb8 with the instance id in alpha, camera z] + depth buffer (the one-pass path)."""
         return self._get(
             "full",
-            lambda: self.ctx.framebuffer([self.rgb8(), self.depth_id()], self._depth("n", 1)),
+            lambda: self.ctx.framebuffer([self.rgb8(), self.depth_f()], self._depth("n", 1)),
         )
 
     def geometry(self) -> Any:
@@ -233,39 +236,39 @@ class Renderer:
         draws = [self._item(i, o) for i, o in enumerate(scene.objects)]
         near, far = depth_range(_spheres(draws))
         lights = _LightUniforms(scene)
-        if s == 1:
+        W, H = self._camera.width, self._camera.height
+        rgba = tg.buffer("rgba8", (H, W, 4), np.uint8)
+        if s == 1 and len(draws) <= MAX_ONE_PASS_OBJECTS:
+            # One pass into [colour + id in alpha, z]: one clear sets the colour target to the
+            # background with alpha 0 (empty); it also leaves background values in z, which the
+            # decode zeroes where alpha is 0. (A colour-masked second clear cost llvmpipe more than
+            # the whole draw at 640 x 480.)
             fbo = tg.full()
             if scene.background_image is None:
-                # One framebuffer, two clears: everything to 0 (depth/instance empty), then the colour
-                # target alone to the background (the colour mask leaves depth/instance alone).
-                fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-                fbo.color_mask = _MASK_FIRST_ONLY
-                fbo.depth_mask = False
-                fbo.clear(*scene.background, 1.0)
-                fbo.color_mask = _MASK_ALL
-                fbo.depth_mask = True
+                fbo.clear(*scene.background, 0.0, depth=1.0)
             else:
                 self._fill_background(fbo, scene, 1)
             fbo.use()
             self._draw(scene, draws, self._camera_proj(1, near, far), lights)
-            rgb_fbo, geom_fbo, first = fbo, fbo, 1
-        else:
-            geom = tg.geometry()
-            geom.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-            geom.use()
-            self._draw(scene, draws, self._camera_proj(1, near, far), None)
-            hi = tg.color_f(s)
-            self._fill_background(hi, scene, s)
-            hi.use()
-            self._draw(scene, draws, self._camera_proj(s, near, far), lights)
-            rgb_fbo = tg.rgb8_only()
-            self._downsample(hi.color_attachments[0], rgb_fbo, s)
-            geom_fbo, first = geom, 0
-        W, H = self._camera.width, self._camera.height
-        rgba = tg.buffer("rgba8", (H, W, 4), np.uint8)
+            depth = tg.buffer("depth_f", (H, W), np.float32)
+            fbo.read_into(rgba, components=4, attachment=0)
+            fbo.read_into(depth, components=1, attachment=1, dtype="f4")
+            return RenderResult(*_decode_one_pass(rgba, depth), near=near, far=far)
+        # Supersampled colour (or more objects than alpha can number): an exact depth/instance pass,
+        # then the colour at s times the size, box-filtered down.
+        geom = tg.geometry()
+        geom.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+        geom.use()
+        self._draw(scene, draws, self._camera_proj(1, near, far), None)
+        hi = tg.color_f(s)
+        self._fill_background(hi, scene, s)
+        hi.use()
+        self._draw(scene, draws, self._camera_proj(s, near, far), lights)
+        rgb_fbo = tg.rgb8_only()
+        self._downsample(hi.color_attachments[0], rgb_fbo, s)
         depth_id = tg.buffer("depth_id", (H, W, 2), np.float32)
         rgb_fbo.read_into(rgba, components=4, attachment=0)
-        geom_fbo.read_into(depth_id, components=2, attachment=first, dtype="f4")
+        geom.read_into(depth_id, components=2, attachment=0, dtype="f4")
         return RenderResult(*_decode(rgba, depth_id), near=near, far=far)
 
     def render_rgb_batch(
@@ -335,7 +338,7 @@ class Renderer:
             if s > 1:
                 self._downsample(work.color_attachments[0], read_fbo, s)
             read_fbo.read_into(staging, components=4, attachment=0, dtype="f4")
-            out[k] = staging[::-1, :, :3]
+            out[k] = staging[:, :, :3]
         return out
 
     # ----------------------------------------------------------------------------------- drawing
@@ -366,15 +369,21 @@ class Renderer:
         return SHADE_VERTEX if triangle_rad <= AUTO_VERTEX_SHADING_MAX_TRIANGLE_RAD else SHADE_PIXEL
 
     def _camera_proj(self, scale: int, near: float, far: float) -> _Projection:
-        """The projection of the ``scale`` x supersampled image, as GLSL (column-major) bytes."""
+        """The projection of the ``scale`` x supersampled image, as GLSL (column-major) bytes.
+
+        Its y row is negated, so that image row v lands on window row y_w = v: framebuffer memory is
+        then top-down and readbacks need no row flip. (That mirror turns the winding of front faces
+        clockwise; :meth:`_draw` sets ``front_face`` accordingly.)
+        """
         cam = _scaled(self._camera, scale)
         proj = projection_matrix(cam, near, far)
-        # Window (x_w, y_w) with y_w up: u = x_w - 0.5, v = H - y_w - 0.5, then x / z = (u - cx) / fx.
+        proj[1] = -proj[1]
+        # Window (x_w, y_w), y_w = row: u = x_w - 0.5, v = y_w - 0.5, then x / z = (u - cx) / fx.
         unproject = (
             1.0 / cam.fx,
             (-0.5 - cam.cx) / cam.fx,
-            -1.0 / cam.fy,
-            (cam.height - 0.5 - cam.cy) / cam.fy,
+            1.0 / cam.fy,
+            (-0.5 - cam.cy) / cam.fy,
         )
         return _Projection(proj.T.astype(np.float32).tobytes(), unproject)
 
@@ -395,7 +404,6 @@ class Renderer:
         prog = st.prog_background
         st.texture(image, mipmaps=False, size=self._camera.size).use(location=0)
         prog["u_scale"].value = scale
-        prog["u_height"].value = self._camera.height
         st.vao_background.render(vertices=3)
 
     def _draw(
@@ -407,6 +415,7 @@ class Renderer:
         gl = _gl()
         ctx = st.ctx
         ctx.enable(gl.DEPTH_TEST)
+        ctx.front_face = "cw"  # the y-mirrored projection (see _camera_proj)
         culling = None
         for item in items:
             buf = item.buf
@@ -453,6 +462,7 @@ class Renderer:
                         u["u_obj_from_cam"].write(np.linalg.inv(item.pose).T.astype(np.float32).tobytes())
             st.vertex_array(buf, prog).render()
         ctx.disable(gl.CULL_FACE)
+        ctx.front_face = "ccw"  # the context is shared: leave GL's default
 
     def _downsample(self, src_tex: Any, dst_fbo: Any, scale: int) -> None:
         st = self._state
@@ -478,21 +488,32 @@ class _DrawItem:
     rate: int  # SHADE_PIXEL or SHADE_VERTEX
 
 
-_MASK_ALL = ((True,) * 4,) * 2
-_MASK_FIRST_ONLY = ((True,) * 4, (False,) * 4)
+MAX_ONE_PASS_OBJECTS = 254
+"""Objects the one-pass path numbers in the 8-bit alpha channel (0 is empty); more take two passes."""
 
 
 def _decode(rgba: np.ndarray, depth_id: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bottom-up GL readbacks -> new top-down (rgb uint8, depth float32, instance int32) arrays."""
+    """Top-down GL readbacks [RGBA], [(z, index + 1)] -> new (rgb uint8, depth float32, instance int32)."""
     import cv2
 
-    # Row flips are row copies; cv2 drops alpha several times faster than numpy's strided copy.
-    rgb = cv2.flip(cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB), 0)
-    flipped = depth_id[::-1]
-    depth = np.ascontiguousarray(flipped[:, :, 0])
-    instance = np.empty(depth.shape, dtype=np.int32)
-    np.subtract(flipped[:, :, 1], 1.0, out=instance, casting="unsafe")
+    rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)  # cv2 drops alpha several times faster than numpy
+    depth, ids = cv2.split(depth_id)
+    instance = ids.astype(np.int32)
+    instance -= 1
     return rgb, depth, instance
+
+
+def _decode_one_pass(rgba: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Top-down [RGB + (index + 1) in alpha] and z readbacks -> new rgb, depth, instance."""
+    import cv2
+
+    rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
+    ids = cv2.extractChannel(rgba, 3)
+    instance = ids.astype(np.int32)
+    instance -= 1
+    z = depth.copy()
+    z[ids == 0] = 0.0  # the clear left the background colour there
+    return rgb, z, instance
 
 
 def _gl() -> Any:

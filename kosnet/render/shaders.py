@@ -172,10 +172,10 @@ void main() {{
 
 
 def object_fragment_shader(shading: int, tex_mode: int, n_dir: int, n_point: int) -> str:
-    """Fragment shader: location 0 linear RGB in [0, 1]; location 1 (camera z in metres, index + 1).
+    """Fragment shader: location 0 linear RGB in [0, 1] and (index + 1) / 255 in alpha; location 1
+    (camera z in metres, index + 1), of which the one-pass target keeps z alone.
 
-    Two targets, not three: on llvmpipe a third render target costs about 10 % of a small frame,
-    more than de-interleaving the (z, index) pairs on readback.
+    Two targets, not three: on llvmpipe a third render target costs about 10 % of a small frame.
     """
     lighting = _lighting_glsl(n_dir, n_point) if shading == SHADE_PIXEL else ""
     return f"""
@@ -255,7 +255,8 @@ void main() {{
 #endif
     vec3 color = base * v_kd + v_ks;
 #endif
-    f_color = vec4(clamp(color, 0.0, 1.0), 1.0);
+    // Alpha carries index + 1 for the one-pass target (exact in 8 bits for up to 254 objects).
+    f_color = vec4(clamp(color, 0.0, 1.0), u_instance / 255.0);
     f_depth_id = vec2(v_z, u_instance);
 }}
 """
@@ -298,14 +299,13 @@ void main() {
 # its output pixel's value, so the background survives the box filter exactly.
 BACKGROUND_FS = """
 #version 330
-uniform sampler2D u_image;     // rows as given (row 0 = top of the image)
+uniform sampler2D u_image;     // rows as given (row 0 = top of the image = window row 0)
 uniform int u_scale;
-uniform int u_height;          // output height in pixels
 layout(location = 0) out vec4 f_color;
 layout(location = 1) out vec2 f_depth_id;
 void main() {
     ivec2 p = ivec2(gl_FragCoord.xy) / u_scale;
-    f_color = vec4(texelFetch(u_image, ivec2(p.x, u_height - 1 - p.y), 0).rgb, 1.0);
+    f_color = vec4(texelFetch(u_image, p, 0).rgb, 0.0);  // alpha 0: empty
     f_depth_id = vec2(0.0);
 }
 """

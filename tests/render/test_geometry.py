@@ -143,3 +143,33 @@ def test_auto_shading_rate(camera, torus, torus_pose):
     assert r.shading_rate(coarse) == "pixel"  # normals turn by about 30 deg across a face
     assert Renderer(camera, shading="vertex").shading_rate(box) == "vertex"
     assert Renderer(camera, shading="pixel").shading_rate(SceneObject(torus, torus_pose)) == "pixel"
+
+
+def test_more_objects_than_the_alpha_ids_take_the_two_pass_path(camera, sphere, monkeypatch):
+    """Scenes past MAX_ONE_PASS_OBJECTS render through the exact two-pass path: same images."""
+    import kosnet.render.renderer as renderer_module
+
+    objects = [
+        SceneObject(sphere, make_pose(t=(0.05 * (i - 1), 0.02 * (i % 2), 0.5 + 0.1 * i)), color=(0.2 * i, 0.5, 0.3))
+        for i in range(3)
+    ]
+    scene = Scene(objects, background=(0.9, 0.2, 0.1))  # a red background: z must not inherit it
+    one = Renderer(camera).render(scene)
+    monkeypatch.setattr(renderer_module, "MAX_ONE_PASS_OBJECTS", 1)
+    two = Renderer(camera).render(scene)
+    assert set(np.unique(one.instance)) == {-1, 0, 1, 2}
+    np.testing.assert_array_equal(one.instance, two.instance)
+    np.testing.assert_array_equal(one.depth, two.depth)
+    assert np.all(one.depth[one.instance < 0] == 0.0)
+    assert np.abs(one.rgb.astype(int) - two.rgb.astype(int)).max() <= 1
+
+
+def test_three_hundred_objects_keep_their_ids(camera):
+    """More objects than 8-bit alpha can number: every visible one keeps its own id."""
+    tiny = trimesh.creation.box((0.004, 0.004, 0.004))
+    objects = [
+        SceneObject(tiny, make_pose(t=(0.012 * (i % 20 - 9.5), 0.012 * (i // 20 - 7), 0.5)))
+        for i in range(300)
+    ]
+    res = Renderer(camera).render(Scene(objects, background=(0.5, 0.5, 0.5)))
+    assert set(np.unique(res.instance)) == {-1, *range(300)}
