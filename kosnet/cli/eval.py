@@ -81,4 +81,12 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"azimuth calibration: coverage_90 = {cal['coverage_90']:.3f}, nll = {cal['nll']:.3f} (n = {cal['n']})"
         )
+    from kosnet.decode.evaluation import BUDGET_KEYS as keys
+
+    print("median errors of matched instances:")
+    print(f"{'object':<10} " + " ".join(f"{k:>14}" for k in keys))
+    for name, s in doc["objects"].items():
+        budget = s.get("error_budget") or {}
+        cells = [("-" if budget.get(k) is None else f"{budget[k]:.2f}") for k in keys]
+        print(f"{name:<10} " + " ".join(f"{c:>14}" for c in cells))
     return 0

@@ -21,7 +21,11 @@ from kosnet.geometry import kos_from_pose
 from kosnet.metrics import add, adi, auc, credible_set_contains, histogram_nll, rotation_error
 from kosnet.objects import ObjectModel
 
-__all__ = ["ObjectResult", "EvalResult", "evaluate", "match_detections"]
+__all__ = ["ObjectResult", "EvalResult", "evaluate", "kos_errors", "match_detections"]
+
+
+BUDGET_KEYS = ("center_px", "north_px", "radius_pct", "elevation_deg", "azimuth_deg", "axis_deg", "translation_mm")
+"""The entries of :func:`kos_errors`, in the order ``kosnet eval`` prints them."""
 
 
 @dataclass
@@ -36,11 +40,22 @@ class ObjectResult:
     detected: int = 0
     azimuth_hists: list[np.ndarray] = field(default_factory=list)
     azimuth_true: list[float] = field(default_factory=list)
+    budget: dict[str, list[float]] = field(default_factory=dict)
+
+    def add_budget(self, errors: dict[str, float]) -> None:
+        """Record one matched instance's :func:`kos_errors`."""
+        for key, value in errors.items():
+            self.budget.setdefault(key, []).append(value)
 
     def summary(self) -> dict[str, Any]:
-        """``{"auc_add", "auc_adi", "recall", "n"}`` (plus median rotation error of matched instances)."""
+        """``{"auc_add", "auc_adi", "recall", "n"}``, the median rotation error of matched instances and
+        ``error_budget``: the median of each :func:`kos_errors` entry over them."""
         n = len(self.add_m)
         rot = [r for r in self.rotation_deg if math.isfinite(r)]
+        budget = {}
+        for key in BUDGET_KEYS:
+            finite = [v for v in self.budget.get(key, []) if math.isfinite(v)]
+            budget[key] = float(np.median(finite)) if finite else None
         return {
             "auc_add": auc(self.add_m) if n else 0.0,
             "auc_adi": auc(self.adi_m) if n else 0.0,
@@ -48,6 +63,7 @@ class ObjectResult:
             "n": n,
             "median_rotation_error_deg": float(np.median(rot)) if rot else None,
             "metric": "adi" if self.symmetric else "add",
+            "error_budget": budget,
         }
 
 
@@ -79,6 +95,35 @@ class EvalResult:
             "images": self.images,
             "weights": self.weights,
         }
+
+
+def kos_errors(det: Any, truth_kos: Any, cam_from_obj: np.ndarray, camera: Any, obj: ObjectModel) -> dict[str, float]:
+    """Where a matched detection's error comes from, in the KOS terms (DESIGN section 4).
+
+    Returns:
+        ``center_px``, ``north_px`` (NaN without a north point), ``radius_pct`` (signed, detected over
+        true minus 1, in %), ``elevation_deg``, ``azimuth_deg`` (of the MAP pose; NaN for an object with
+        continuous symmetry about z), ``axis_deg`` (angle between the true and the estimated object z
+        axes) and ``translation_mm``.
+    """
+    est = kos_from_pose(det.cam_from_object, camera, obj)
+    R_est, R_gt = np.asarray(det.cam_from_object)[:3, :3], np.asarray(cam_from_obj)[:3, :3]
+    d_az = (est.azimuth - truth_kos.azimuth + math.pi) % (2 * math.pi) - math.pi
+    north = (
+        float(np.linalg.norm(np.asarray(det.north_px) - np.asarray(truth_kos.north_px)))
+        if det.north_px is not None
+        else math.nan
+    )
+    return {
+        "center_px": float(np.linalg.norm(np.asarray(det.center_px) - np.asarray(truth_kos.center_px))),
+        "north_px": north,
+        "radius_pct": 100.0 * (float(det.radius_px) / float(truth_kos.radius_px) - 1.0),
+        "elevation_deg": math.degrees(abs(est.elevation - truth_kos.elevation)),
+        "azimuth_deg": math.nan if obj.symmetry.is_continuous_z else math.degrees(abs(d_az)),
+        "axis_deg": math.degrees(math.acos(float(np.clip(R_est[:, 2] @ R_gt[:, 2], -1.0, 1.0)))),
+        "translation_mm": 1e3
+        * float(np.linalg.norm(np.asarray(det.cam_from_object)[:3, 3] - np.asarray(cam_from_obj)[:3, 3])),
+    }
 
 
 def match_detections(detections: list[Any], truths: list[tuple[Any, np.ndarray, float]]) -> dict[int, Any]:
@@ -173,6 +218,7 @@ def evaluate(
                         rotation_error(det.cam_from_object[:3, :3], inst.cam_from_obj[:3, :3], obj.symmetry)
                     )
                 )
+                res.add_budget(kos_errors(det, kos, inst.cam_from_obj, rec.camera, obj))
                 if not obj.symmetry.is_continuous_z:
                     res.azimuth_hists.append(np.asarray(det.azimuth_hist, dtype=np.float64))
                     res.azimuth_true.append(float(kos.azimuth))

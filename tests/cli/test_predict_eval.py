@@ -44,4 +44,9 @@ def test_eval_reports_every_field_on_a_tiny_dataset(tmp_path, capsys):
     assert set(mug) >= {"auc_add", "auc_adi", "recall", "n"}
     assert mug["n"] >= 1 and 0.0 <= mug["auc_add"] <= 1.0 and 0.0 <= mug["recall"] <= 1.0
     assert set(doc["calibration"]) >= {"coverage_90", "nll"}
+    assert set(mug["error_budget"]) == {
+        "center_px", "north_px", "radius_pct", "elevation_deg", "azimuth_deg", "axis_deg", "translation_mm"
+    }
     assert (tmp_path / "plots" / "accuracy_add.png").exists()
+    assert main(["eval", str(data)]) == 0
+    assert "median errors of matched instances" in capsys.readouterr().out
