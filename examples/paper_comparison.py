@@ -30,6 +30,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="comparison", help="folder for the PNGs and comparison.json")
     parser.add_argument("--max-images", type=int, default=None)
     parser.add_argument(
+        "--no-north-arm", action="store_true", help="decode without the north arm's elevation evidence"
+    )
+    parser.add_argument(
+        "--no-crossings", action="store_true", help="decode KP7 without its box-crossing azimuth evidence"
+    )
+    parser.add_argument(
         "--seed", type=int, default=777, help="seed of the tiny test set rendered when DATA is omitted"
     )
     args = parser.parse_args(argv)
@@ -62,8 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, curves = {}, {"add": {}, "adi": {}}
+    from kosnet.decode import DecodeConfig
+
+    decode = DecodeConfig(use_north_arm=not args.no_north_arm, use_crossings=not args.no_crossings)
     for weights in args.weights.split(","):
-        res = evaluate(Predictor(weights), dataset, max_images=args.max_images)
+        res = evaluate(Predictor(weights, decode=decode), dataset, max_images=args.max_images)
         results[weights] = res.to_json()
         for name, r in res.objects.items():
             curves["add"][f"{name} ({weights})"] = r.add_m

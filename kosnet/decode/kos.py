@@ -57,6 +57,8 @@ class DecodeConfig:
         min_radius_std_px: floor of the radius's standard deviation, pixels.
         min_angle_std_rad: floor of an angle's standard deviation (half a bin: the targets' floor).
         hist_floor: added to every histogram value, so that a histogram is never all zero.
+        use_north_arm: the MAP viewpoint also weighs the north point's arm length (docs/decoding.md).
+        use_crossings: KP7's box crossings refine the azimuth histogram (docs/decoding.md).
     """
 
     stride: int = 8
@@ -70,6 +72,8 @@ class DecodeConfig:
     min_radius_std_px: float = 0.5
     min_angle_std_rad: float = math.radians(2.5)
     hist_floor: float = 1e-6
+    use_north_arm: bool = True
+    use_crossings: bool = True
 
 
 def histogram_mean_std(hist: np.ndarray, circular: bool, lo: float, hi: float) -> tuple[float, float]:
@@ -156,7 +160,9 @@ def _ideal_ring_var(sigma: float) -> float:
     return float(prof[sel] @ radii[sel] ** 2 / prof[sel].sum())
 
 
-def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tuple[np.ndarray, str]:
+def map_pose(
+    det: Detection, camera: CameraIntrinsics, obj: ObjectModel, *, north_arm: bool = True
+) -> tuple[np.ndarray, str]:
     """The MAP pose of a detection and the in-plane angle it used (``"z"`` from the north point, or ``"x"``).
 
     The north point wins when its direction is better determined than the in-plane-x histogram:
@@ -166,7 +172,7 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
 
     With the north point in use, azimuth and elevation maximise the histograms' log-densities plus the
     north point's likelihood (:func:`~kosnet.decode.keypoint_angles.map_viewpoint`: its arm length
-    measures the elevation); otherwise they are the histograms' peaks.
+    measures the elevation), unless ``north_arm`` is False; otherwise they are the histograms' peaks.
     """
     el_bins = elevation_bins(det.elevation_hist.size)
     az_bins = circular_bins(det.azimuth_hist.size)
@@ -186,7 +192,8 @@ def map_pose(det: Detection, camera: CameraIntrinsics, obj: ObjectModel) -> tupl
         if symmetric or (arm > 2.0 * north_std and north_std / arm < ip_std):
             use = "z"
             inplane_z = inplane_z_from_north(det.center_px, det.north_px, camera)
-            azimuth, elevation = map_viewpoint(det, camera, obj)
+            if north_arm:
+                azimuth, elevation = map_viewpoint(det, camera, obj)
     params = KOSParams(
         center_px=np.asarray(det.center_px, dtype=np.float64),
         north_px=np.asarray(det.north_px if det.north_px is not None else det.center_px, dtype=np.float64),
@@ -207,6 +214,7 @@ def gaussian_pose(
     *,
     prior_rot_std_rad: float = math.pi,
     prior_trans_std_m: float = 1.0,
+    north_arm: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The Gaussian pose approximation of a detection: (cam_from_object, 6x6 covariance).
 
@@ -215,7 +223,7 @@ def gaussian_pose(
     in-plane rotation), W their inverse variances (angles from the histograms' spreads) and P a weak
     prior (``prior_rot_std_rad``, ``prior_trans_std_m``) that keeps unobservable directions finite.
     """
-    T, use = map_pose(det, camera, obj)
+    T, use = map_pose(det, camera, obj, north_arm=north_arm)
     J = kos_jacobian(T, camera, obj)
     _, el_std = histogram_mean_std(det.elevation_hist, False, -math.pi / 2, math.pi / 2)
     _, az_std = histogram_mean_std(det.azimuth_hist, True, 0.0, 2 * math.pi)
@@ -371,11 +379,11 @@ def decode_kosnet(
                 north_px=north_px,
                 north_cov_px2=north_cov,
             )
-            if extra:
+            if extra and config.use_crossings:
                 det = replace(det, azimuth_hist=refine_azimuth(det, camera, obj, extra))
             if with_pose:
                 try:
-                    T, cov = gaussian_pose(det, camera, obj)
+                    T, cov = gaussian_pose(det, camera, obj, north_arm=config.use_north_arm)
                 except KosnetError:
                     continue  # a peak whose pose is impossible (inside the sphere): not a detection
                 det = replace(det, cam_from_object=T, pose_covariance=cov)

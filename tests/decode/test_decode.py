@@ -171,7 +171,9 @@ def test_kp7_handle_keypoint_recovers_an_unlearned_azimuth(azimuth):
     got = math.degrees(LogDensity(kp7.azimuth_hist, circular_bins(72)).peak[0])
     assert abs((got - truth + 180) % 360 - 180) < 6.0, (got, truth)
     assert math.degrees(rotation_angle(kp7.cam_from_object[:3, :3], T[:3, :3])) < 8.0
-    # KP2 on the same maps has nothing to say: its azimuth histogram stays flat.
+    # Turned off, the crossings say nothing; nor does KP2 on the same maps: the histogram stays flat.
+    (off,) = decode_kosnet(flat, objs, CAM, DecodeConfig(use_crossings=False))
+    assert np.ptp(off.azimuth_hist) < 1e-6 * off.azimuth_hist.max()
     kp2_maps = dict(flat, keypoints=flat["keypoints"][:2], links=flat["links"][:2])
     (kp2,) = decode_kosnet(kp2_maps, objs, CAM)
     assert np.ptp(kp2.azimuth_hist) < 1e-6 * kp2.azimuth_hist.max()
