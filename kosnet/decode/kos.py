@@ -397,11 +397,14 @@ def to_original_camera(
     pad: tuple[int, int],
     original: CameraIntrinsics,
     obj: ObjectModel | None = None,
+    *,
+    north_arm: bool = True,
 ) -> Detection:
     """Map a detection from the letterboxed network input back to the original image.
 
     Pixels map as u = (u_in - pad + 0.5) / scale - 0.5; covariances scale by 1 / scale^2. The pose does
-    not change (both cameras see the same rays), except that it is recomputed when ``obj`` is given.
+    not change (both cameras see the same rays), except that it is recomputed when ``obj`` is given
+    (with ``north_arm`` as in :func:`gaussian_pose`).
     """
 
     def px(p: np.ndarray | None) -> np.ndarray | None:
@@ -422,6 +425,6 @@ def to_original_camera(
         pose_covariance=None,
     )
     if obj is not None and det.cam_from_object is not None:
-        T, C = gaussian_pose(out, original, obj)
+        T, C = gaussian_pose(out, original, obj, north_arm=north_arm)
         out = replace(out, cam_from_object=T, pose_covariance=C)
     return out

@@ -224,7 +224,9 @@ class Predictor:
                 detections.append(to_original_camera(det, scale, pad, camera, obj))
         else:
             for det in decode_kosnet(maps, self.objects, boxed_cam, self.decode_config):
-                detections.append(to_original_camera(det, scale, pad, camera, self.object_model(det.object)))
+                obj = self.object_model(det.object)
+                north_arm = self.decode_config.use_north_arm
+                detections.append(to_original_camera(det, scale, pad, camera, obj, north_arm=north_arm))
         if objects is not None:
             detections = [d for d in detections if d.object in set(objects)]
         view = View(

@@ -56,3 +56,24 @@ def test_bad_images_and_weights_are_rejected(random_weights, tmp_path):
     predictor = Predictor(random_weights)
     with pytest.raises(WeightsError, match="object"):
         predictor.object_model("teapot")
+
+
+def test_decode_switches_reach_the_pose_in_the_original_camera():
+    """DecodeConfig(use_north_arm=False) must hold through to_original_camera, which recomputes the pose."""
+    import math
+
+    from kosnet.decode import DecodeConfig, decode_kosnet, to_original_camera
+    from kosnet.objects import load_object
+    from tests.decode.test_decode import CAM, mug_pose, oracle_maps
+
+    mug = load_object("mug")
+    stds = {"elevation": math.radians(30), "azimuth": math.radians(4), "inplane_x": math.radians(4)}
+    maps, objs = oracle_maps([(mug, mug_pose(elevation_deg=50, distance=0.3, shift=(0.01, 0.0)))], 2, stds)
+    maps["elevation"] = np.roll(maps["elevation"], -2, axis=0)
+    poses = []
+    for arm in (True, False):
+        (det,) = decode_kosnet(maps, objs, CAM, DecodeConfig(use_north_arm=arm))
+        back = to_original_camera(det, 1.0, (0, 0), CAM, mug, north_arm=arm)
+        np.testing.assert_allclose(back.cam_from_object, det.cam_from_object, atol=1e-9)
+        poses.append(back.cam_from_object)
+    assert np.abs(poses[0] - poses[1]).max() > 0.05
