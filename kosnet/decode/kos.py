@@ -130,27 +130,40 @@ def _radius(circle: np.ndarray, x: float, y: float, cfg: DecodeConfig) -> tuple[
 def _fit_ring(circle: np.ndarray, x: float, y: float, r0: float, sigma: float) -> float:
     """The ring radius (cells) whose template best matches the map near ``r0`` (normalised correlation).
 
-    The template is the target's own ring, exp(-(rho - r)^2 / 2 sigma^2) sampled on the cell grid, so
-    an exact target gives its radius back; the profile peak alone is biased by the coarse grid (about
-    -2% at 2-5 cells). Cells beyond 1.5 r0 + 3 sigma (other instances' rings) are left out.
+    Templates are rings exp(-(rho - r)^2 / 2 s^2) sampled on the cell grid, with the target's own width
+    s = sigma and wider ones (a network that is unsure of the radius blurs its ring). By Cauchy-Schwarz
+    the correlation peaks where the template matches the map's shape, so an exact ring of any of those
+    widths gives its radius back. The profile peak alone is biased by the coarse grid (about -2% at 2-5
+    cells), and a template of the wrong width by the ring's growing circumference (outwards for a blurred
+    ring). Cells beyond 1.5 r0 + 3 s (other instances' rings) are left out.
     """
     h, w = circle.shape
     ys, xs = np.mgrid[0:h, 0:w]
-    rho = np.hypot(xs - x, ys - y)
-    near = rho <= 1.5 * r0 + 3.0 * sigma
-    rho, m = rho[near], np.clip(circle[near], 0.0, None)
-    if m.sum() <= 0.0:
-        return r0
-    radii = r0 * np.linspace(0.7, 1.3, 121)
-    K = np.exp(-((rho[None, :] - radii[:, None]) ** 2) / (2.0 * sigma * sigma))
-    score = (K @ m) / np.sqrt((K * K).sum(axis=1))
-    k = int(np.argmax(score))
-    if 0 < k < radii.size - 1:  # parabola through the three best
-        a, b, c = score[k - 1], score[k], score[k + 1]
-        den = a - 2 * b + c
-        if den < 0:
-            return float(radii[k] + 0.5 * (a - c) / den * (radii[1] - radii[0]))
-    return float(radii[k])
+    rho_all = np.hypot(xs - x, ys - y)
+    m_all = np.clip(circle, 0.0, None)
+    radii = r0 * np.linspace(0.7, 1.3, 61)
+    best = (-np.inf, r0)
+    for s in sigma * np.array(RING_WIDTHS):
+        near = rho_all <= 1.5 * r0 + 3.0 * s
+        rho, m = rho_all[near], m_all[near]
+        if m.sum() <= 0.0:
+            continue
+        K = np.exp(-((rho[None, :] - radii[:, None]) ** 2) / (2.0 * s * s))
+        score = (K @ m) / np.sqrt((K * K).sum(axis=1) * (m @ m))
+        k = int(np.argmax(score))
+        r = float(radii[k])
+        if 0 < k < radii.size - 1:  # parabola through the three best
+            a, b, c = score[k - 1], score[k], score[k + 1]
+            den = a - 2 * b + c
+            if den < 0:
+                r += 0.5 * (a - c) / den * float(radii[1] - radii[0])
+        if score[k] > best[0]:
+            best = (float(score[k]), r)
+    return best[1]
+
+
+RING_WIDTHS = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
+"""Ring widths tried by :func:`_fit_ring`, in units of the target's ``ring_sigma_cells``."""
 
 
 def _ideal_ring_var(sigma: float) -> float:

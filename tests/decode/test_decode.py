@@ -230,3 +230,19 @@ def test_radius_of_an_exact_ring_is_unbiased():
         (det,) = decode_kosnet(maps, objs, CAM)
         errors.append(det.radius_px / kos_from_pose(T, CAM, mug).radius_px - 1.0)
     assert np.max(np.abs(errors)) < 1e-3, errors
+
+
+@pytest.mark.parametrize("width", [1.5, 2.0])
+def test_radius_of_a_blurred_ring_is_unbiased(width):
+    """A network unsure of the radius blurs its ring; the fit tries wider templates, so no outward bias."""
+    from kosnet.geometry import kos_from_pose
+
+    mug = load_object("mug")
+    errors = []
+    for d in (0.3, 0.45, 0.6):
+        T = mug_pose(distance=d)
+        inst = InstanceTarget.from_pose(T, CAM, mug, keypoint_count=2, stds={k: math.radians(4) for k in ("elevation", "azimuth", "inplane_x")})
+        maps = kosnet_targets([inst], OUT_HW, 2, TargetConfig(circle_sigma_cells=0.75 * width))
+        (det,) = decode_kosnet(maps, [mug], CAM)
+        errors.append(det.radius_px / kos_from_pose(T, CAM, mug).radius_px - 1.0)
+    assert np.max(np.abs(errors)) < 0.01, errors
