@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
         "--no-north-arm", action="store_true", help="decode without the north arm's elevation evidence"
     )
     parser.add_argument(
-        "--no-crossings", action="store_true", help="decode KP7 without its box-crossing azimuth evidence"
+        "--crossings", action="store_true", help="decode KP7 with its box-crossing azimuth evidence"
     )
     parser.add_argument(
         "--seed", type=int, default=777, help="seed of the tiny test set rendered when DATA is omitted"
@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     results, curves = {}, {"add": {}, "adi": {}}
     from kosnet.decode import DecodeConfig
 
-    decode = DecodeConfig(use_north_arm=not args.no_north_arm, use_crossings=not args.no_crossings)
+    decode = DecodeConfig(use_north_arm=not args.no_north_arm, use_crossings=args.crossings)
     for weights in args.weights.split(","):
         res = evaluate(Predictor(weights, decode=decode), dataset, max_images=args.max_images)
         results[weights] = res.to_json()

@@ -58,7 +58,10 @@ class DecodeConfig:
         min_angle_std_rad: floor of an angle's standard deviation (half a bin: the targets' floor).
         hist_floor: added to every histogram value, so that a histogram is never all zero.
         use_north_arm: the MAP viewpoint also weighs the north point's arm length (docs/decoding.md).
-        use_crossings: KP7's box crossings refine the azimuth histogram (docs/decoding.md).
+        use_crossings: KP7's box crossings refine the azimuth histogram (docs/decoding.md). Off by
+            default: with the shipped KP7 network's crossings (its handle point is within a cell only
+            about 30% of the time) it made the azimuth histograms overconfident (coverage_90 0.68
+            against 0.86 without) and did not improve ADD.
     """
 
     stride: int = 8
@@ -73,7 +76,7 @@ class DecodeConfig:
     min_angle_std_rad: float = math.radians(2.5)
     hist_floor: float = 1e-6
     use_north_arm: bool = True
-    use_crossings: bool = True
+    use_crossings: bool = False
 
 
 def histogram_mean_std(hist: np.ndarray, circular: bool, lo: float, hi: float) -> tuple[float, float]:

@@ -166,13 +166,13 @@ def test_kp7_handle_keypoint_recovers_an_unlearned_azimuth(azimuth):
     T = mug_pose(azimuth_deg=azimuth, elevation_deg=20.0)
     maps, objs = oracle_maps([(mug, T)], keypoints=7)
     flat = _flatten(maps, "azimuth")
-    (kp7,) = decode_kosnet(flat, objs, CAM)
+    (kp7,) = decode_kosnet(flat, objs, CAM, DecodeConfig(use_crossings=True))
     truth = math.degrees(kos_from_pose(T, CAM, mug).azimuth)
     got = math.degrees(LogDensity(kp7.azimuth_hist, circular_bins(72)).peak[0])
     assert abs((got - truth + 180) % 360 - 180) < 6.0, (got, truth)
     assert math.degrees(rotation_angle(kp7.cam_from_object[:3, :3], T[:3, :3])) < 8.0
-    # Turned off, the crossings say nothing; nor does KP2 on the same maps: the histogram stays flat.
-    (off,) = decode_kosnet(flat, objs, CAM, DecodeConfig(use_crossings=False))
+    # Turned off (the default), the crossings say nothing; nor does KP2 on the same maps.
+    (off,) = decode_kosnet(flat, objs, CAM)
     assert np.ptp(off.azimuth_hist) < 1e-6 * off.azimuth_hist.max()
     kp2_maps = dict(flat, keypoints=flat["keypoints"][:2], links=flat["links"][:2])
     (kp2,) = decode_kosnet(kp2_maps, objs, CAM)
@@ -185,7 +185,7 @@ def test_kp7_leaves_a_symmetric_objects_azimuth_to_the_network():
     T = mug_pose(azimuth_deg=60.0, elevation_deg=35.0)
     maps, objs = oracle_maps([(plate, T)], keypoints=7)
     maps["keypoints"][2:6] = np.roll(maps["keypoints"][2:6], 3, axis=2)  # misplaced crossings
-    (kp7,) = decode_kosnet(maps, objs, CAM)
+    (kp7,) = decode_kosnet(maps, objs, CAM, DecodeConfig(use_crossings=True))
     kp2_maps = dict(maps, keypoints=maps["keypoints"][:2], links=maps["links"][:2])
     (kp2,) = decode_kosnet(kp2_maps, objs, CAM)
     np.testing.assert_allclose(kp7.azimuth_hist, kp2.azimuth_hist, rtol=1e-6)
