@@ -334,3 +334,29 @@ def test_paper_comparison_example(tmp_path, capsys, tiny_dataset, firing_weights
         assert {"coverage_90", "nll"} <= set(doc["calibration"])
     for metric in ("add", "adi"):
         assert (out / f"comparison_{metric}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ---- examples/keypoint_report.py ---------------------------------------------------------------------
+
+
+def test_keypoint_report_on_the_shipped_network(tmp_path, capsys):
+    """The shipped KP2 network on a tiny rendered set: every keypoint row, in range, and the JSON."""
+    example = load_example("keypoint_report")
+    out = tmp_path / "kp.json"
+    assert example.main(["--weights", "kosnet-small", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "north flipped in" in printed and "normalised L2" in printed
+    report = json.loads(out.read_text())
+    assert set(report["objects"]) == {"mug", "plate"} and report["images"] == 2
+    for obj in report["objects"].values():
+        assert set(obj["keypoints"]) == {"centre", "north"}
+        for row in obj["keypoints"].values():
+            assert row["normalised_l2"] is None or row["normalised_l2"] >= 0.0
+            assert row["hit_rate"] is None or 0.0 <= row["hit_rate"] <= 1.0
+
+
+def test_keypoint_report_refuses_dope(capsys, dope_weights):
+    example = load_example("keypoint_report")
+    with pytest.raises(SystemExit) as err:
+        example.main(["--weights", str(dope_weights)])
+    assert err.value.code == 2 and "DOPE" in capsys.readouterr().err
