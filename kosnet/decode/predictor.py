@@ -32,7 +32,7 @@ __all__ = [
     "fd_covariance",
 ]
 
-SHIPPED_WEIGHTS = ("kosnet-small", "dope-small")
+SHIPPED_WEIGHTS = ("kosnet-small", "kosnet-kp7-small", "dope-small")
 """Weights that ship inside the package (``kosnet/weights/NAME.safetensors`` + ``NAME.json``)."""
 
 DOPE_NOMINAL_STD_RAD = math.radians(3.0)

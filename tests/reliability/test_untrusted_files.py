@@ -168,7 +168,7 @@ def test_every_torch_load_in_the_package_is_weights_only():
         assert "pickle.load" not in text and "allow_pickle=True" not in text, path
 
 
-@pytest.mark.parametrize("name", ["kosnet-small", "dope-small"])
+@pytest.mark.parametrize("name", ["kosnet-small", "kosnet-kp7-small", "dope-small"])
 def test_shipped_weights_are_safetensors_with_a_matching_sha256(name):
     from safetensors import safe_open
 
