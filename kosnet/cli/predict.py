@@ -19,7 +19,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--weights",
         default="kosnet-small",
-        help="shipped name (kosnet-small, dope-small) or a .safetensors path",
+        help="shipped name (kosnet-small, kosnet-kp7-small, dope-small) or a .safetensors path",
     )
     p.add_argument("--precision", choices=("bf16", "fp32"), default="fp32")
     p.add_argument(

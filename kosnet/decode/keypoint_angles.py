@@ -13,7 +13,7 @@ with d_j the pixel residual and C_j the keypoint's covariance (its blob spread, 
 Two uses (:mod:`kosnet.decode.kos`):
 
 - :func:`map_viewpoint` maximises log h_az(a) + log h_el(e) + log L_north(e) over the grid of bin
-  centres, then on a 0.25-degree grid around the winner: the MAP viewpoint uses the north point's arm,
+  centres, then on a 0.5-degree grid around the winner: the MAP viewpoint uses the north point's arm,
   which the elevation histogram alone ignores.
 - :func:`refine_azimuth` (KP7) folds the five extra crossing points (the mug's +y point is its handle
   tip) into the azimuth histogram: h'(a) = h(a) sum_e w(e) L_extra(a, e) / sum_e w(e), with
@@ -39,7 +39,7 @@ __all__ = ["KeypointSighting", "keypoint_log_likelihood", "map_viewpoint", "refi
 OUTLIER_EPS = math.exp(-0.5 * 3.0**2)
 """Floor of a keypoint's likelihood relative to its peak (a 3-sigma miss)."""
 
-FINE_STEP_RAD = math.radians(0.25)
+FINE_STEP_RAD = math.radians(0.5)
 FINE_HALF_WIDTH_RAD = math.radians(5.0)
 
 
@@ -92,18 +92,26 @@ def _north(det, camera: CameraIntrinsics) -> tuple[float, KeypointSighting]:
 
 
 def map_viewpoint(
-    det, camera: CameraIntrinsics, obj: ObjectModel, std_floor_px: float = 2.0
+    det,
+    camera: CameraIntrinsics,
+    obj: ObjectModel,
+    std_floor_px: float = 2.0,
+    *,
+    log_az: LogDensity | None = None,
+    log_el: LogDensity | None = None,
 ) -> tuple[float, float]:
     """(azimuth, elevation) maximising the histograms' log-densities plus the north point's likelihood.
 
     Args:
         det: a detection with a north point (``north_px``, ``north_cov_px2``) and its histograms.
         std_floor_px: floor of the north point's standard deviation.
+        log_az, log_el: the histograms' :class:`LogDensity`, when the caller has them already.
     """
     inplane_z, north = _north(det, camera)
     az_bins = circular_bins(det.azimuth_hist.size)
     el_bins = elevation_bins(det.elevation_hist.size)
-    log_az, log_el = LogDensity(det.azimuth_hist, az_bins), LogDensity(det.elevation_hist, el_bins)
+    log_az = log_az if log_az is not None else LogDensity(det.azimuth_hist, az_bins)
+    log_el = log_el if log_el is not None else LogDensity(det.elevation_hist, el_bins)
 
     def score(az: np.ndarray, el: np.ndarray) -> np.ndarray:
         R, t = poses_from_kos_z(det.center_px, det.radius_px, inplane_z, az, el, camera, obj)

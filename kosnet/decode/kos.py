@@ -193,8 +193,8 @@ def map_pose(
     el_bins = elevation_bins(det.elevation_hist.size)
     az_bins = circular_bins(det.azimuth_hist.size)
     ip_bins = circular_bins(det.inplane_x_hist.size)
-    elevation = LogDensity(det.elevation_hist, el_bins).peak[0]
-    azimuth = LogDensity(det.azimuth_hist, az_bins).peak[0]
+    log_el, log_az = LogDensity(det.elevation_hist, el_bins), LogDensity(det.azimuth_hist, az_bins)
+    elevation, azimuth = log_el.peak[0], log_az.peak[0]
     inplane_x = LogDensity(det.inplane_x_hist, ip_bins).peak[0]
     _, ip_std = histogram_mean_std(det.inplane_x_hist, True, 0.0, 2 * math.pi)
     use = "x"
@@ -209,7 +209,7 @@ def map_pose(
             use = "z"
             inplane_z = inplane_z_from_north(det.center_px, det.north_px, camera)
             if north_arm:
-                azimuth, elevation = map_viewpoint(det, camera, obj)
+                azimuth, elevation = map_viewpoint(det, camera, obj, log_az=log_az, log_el=log_el)
     params = KOSParams(
         center_px=np.asarray(det.center_px, dtype=np.float64),
         north_px=np.asarray(det.north_px if det.north_px is not None else det.center_px, dtype=np.float64),

@@ -39,7 +39,7 @@ DOPE_NOMINAL_STD_RAD = math.radians(3.0)
 
 
 def resolve_weights(name_or_path: str | Path) -> Path:
-    """A shipped weights name (``kosnet-small``, ``dope-small``) or a path -> the ``.safetensors`` path."""
+    """A shipped weights name (``SHIPPED_WEIGHTS``) or a path -> the ``.safetensors`` path."""
     key = str(name_or_path)
     if key in SHIPPED_WEIGHTS:
         path = Path(str(resources.files("kosnet") / "weights" / f"{key}.safetensors"))
@@ -130,7 +130,7 @@ class Predictor:
     """A loaded network ready to run on images.
 
     Args:
-        weights: a shipped name (``kosnet-small``, ``dope-small``) or a ``.safetensors`` path (its
+        weights: a shipped name (``kosnet-small``, ``kosnet-kp7-small``, ``dope-small``) or a ``.safetensors`` path (its
             ``.json`` sidecar beside it). The sha256 is checked before loading.
         precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; faster for large inputs and batches on CPUs
             with AMX/AVX-512, no faster for one 128x128 image). The model runs channels_last, which is
