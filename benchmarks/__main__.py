@@ -39,10 +39,12 @@ def machine() -> dict[str, object]:
                 break
     except OSError:
         pass
-    for mod in ("numpy", "torch", "gtsam", "moderngl", "rerun"):
+    from importlib import metadata
+
+    for mod, dist in (("numpy", "numpy"), ("torch", "torch"), ("gtsam", "gtsam"), ("moderngl", "moderngl"), ("rerun", "rerun-sdk")):
         try:
-            info[mod] = importlib.import_module(mod).__version__
-        except Exception:  # noqa: BLE001 - a missing library is reported, not fatal
+            info[mod] = metadata.version(dist)  # gtsam has no __version__
+        except metadata.PackageNotFoundError:
             info[mod] = "missing"
     return info
 
@@ -87,9 +89,9 @@ def targets(results: dict[str, list[dict]]) -> list[dict]:
     for r in results.get("uncertainty", [])[:1]:
         add("renders per FD sample", r["renders_per_sample"], "<= 15", r["renders_per_sample"] <= 15)
     for r in results.get("data", []):
-        if r.get("name") == "render_dataset" and r.get("workers") == 1:
+        if r.get("name") == "render_dataset":
             v = r["images_per_s_per_worker"]
-            add(f"data generation img/s per worker ({r['mode']})", v, ">= 5", v >= 5)
+            add(f"data generation img/s per worker ({r['mode']}, {r['workers']} worker(s))", v, ">= 5", v >= 5)
     for r in results.get("model", []):
         if r.get("kind") == "target":
             text = ">= 30% of fp32 matmul" if "flop_rate" in r["name"] else ">= 3x"

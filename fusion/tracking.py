@@ -77,7 +77,7 @@ class TrackerConfig:
         drop_after_s: a track unseen for longer is deleted (None: never).
         relinearize_threshold: iSAM2's relinearisation threshold for poses (rad, m). PITFALLS
             suggests 0.003 - 0.01; 0.02 gave the same median errors here (1.83 deg / 1.43 mm over 300
-            frames, two cameras, constant velocity) at about 15% less time per update
+            frames, two cameras, constant velocity) at about 20% less time per update
             (docs/tracking.md).
         relinearize_velocity_threshold: the same for velocities (rad/s, m/s): they move more per frame,
             and relinearising every constant-velocity factor at each update costs milliseconds.

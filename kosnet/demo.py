@@ -47,7 +47,7 @@ class DemoConfig:
     width: int = 256
     height: int = 256
     focal_scale: float = 1.2
-    weights: str = "kosnet-small"
+    weights: str = "kosnet-kp7-small"
     likelihood: str = "histogram"
     distractors: int = 3
     object_name: str = "mug"

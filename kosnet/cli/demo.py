@@ -14,7 +14,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--out", default="demo_out", help="folder for summary.json, views.json, fused.json and demo.rrd"
     )
     p.add_argument("--seed", type=int, default=0, help="scene randomisation seed")
-    p.add_argument("--weights", default="kosnet-small", help="shipped name or .safetensors path")
+    p.add_argument(
+        "--weights",
+        default="kosnet-kp7-small",
+        help="shipped name or .safetensors path (default kosnet-kp7-small, the best shipped network)",
+    )
     p.add_argument("--views", type=int, default=4, help="number of cameras (2 to 8)")
     p.add_argument("--likelihood", choices=("histogram", "gaussian"), default="histogram")
     p.add_argument("--no-rrd", action="store_true", help="do not write demo.rrd")
