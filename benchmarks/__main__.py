@@ -41,7 +41,13 @@ def machine() -> dict[str, object]:
         pass
     from importlib import metadata
 
-    for mod, dist in (("numpy", "numpy"), ("torch", "torch"), ("gtsam", "gtsam"), ("moderngl", "moderngl"), ("rerun", "rerun-sdk")):
+    for mod, dist in (
+        ("numpy", "numpy"),
+        ("torch", "torch"),
+        ("gtsam", "gtsam"),
+        ("moderngl", "moderngl"),
+        ("rerun", "rerun-sdk"),
+    ):
         try:
             info[mod] = metadata.version(dist)  # gtsam has no __version__
         except metadata.PackageNotFoundError:
@@ -91,7 +97,9 @@ def targets(results: dict[str, list[dict]]) -> list[dict]:
     for r in results.get("data", []):
         if r.get("name") == "render_dataset":
             v = r["images_per_s_per_worker"]
-            add(f"data generation img/s per worker ({r['mode']}, {r['workers']} worker(s))", v, ">= 5", v >= 5)
+            add(
+                f"data generation img/s per worker ({r['mode']}, {r['workers']} worker(s))", v, ">= 5", v >= 5
+            )
     for r in results.get("model", []):
         if r.get("kind") == "target":
             text = ">= 30% of fp32 matmul" if "flop_rate" in r["name"] else ">= 3x"
@@ -101,7 +109,12 @@ def targets(results: dict[str, list[dict]]) -> list[dict]:
             add("fusion, 4 views, median ms", r["histogram_ms"], "<= 20 ms", r["histogram_ms"] <= 20)
         if r.get("name", "").startswith("track_") and "growth" in r:
             motion = r["name"][len("track_") :]
-            add(f"tracker update ({motion}), median ms", r["median_update_ms"], "<= 5 ms", r["median_update_ms"] <= 5)
+            add(
+                f"tracker update ({motion}), median ms",
+                r["median_update_ms"],
+                "<= 5 ms",
+                r["median_update_ms"] <= 5,
+            )
             add(f"tracker growth ({motion}), 1000 frames", r["growth"], "<= 1.5x", r["growth"] <= 1.5)
     return out
 
@@ -170,7 +183,9 @@ def main(argv: list[str] | None = None) -> int:
     seconds = time.perf_counter() - start
     print("\n== targets")
     for t in targets(results):
-        print(f"  {t['what']}: {_fmt(t['measured'])} (target {t['target']}): {'met' if t['met'] else 'NOT MET'}")
+        print(
+            f"  {t['what']}: {_fmt(t['measured'])} (target {t['target']}): {'met' if t['met'] else 'NOT MET'}"
+        )
     if args.json:
         Path(args.json).write_text(
             json.dumps({"machine": info, "results": results, "seconds": seconds}, indent=2, default=str)

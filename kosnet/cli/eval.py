@@ -81,7 +81,9 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"azimuth calibration: coverage_90 = {cal['coverage_90']:.3f}, nll = {cal['nll']:.3f} (n = {cal['n']})"
         )
-    from kosnet.decode.evaluation import BUDGET_KEYS as keys
+    from kosnet.decode.evaluation import BUDGET_KEYS
+
+    keys = BUDGET_KEYS
 
     print("median errors of matched instances:")
     print(f"{'object':<10} " + " ".join(f"{k:>14}" for k in keys))

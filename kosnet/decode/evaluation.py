@@ -24,7 +24,15 @@ from kosnet.objects import ObjectModel
 __all__ = ["ObjectResult", "EvalResult", "evaluate", "kos_errors", "match_detections"]
 
 
-BUDGET_KEYS = ("center_px", "north_px", "radius_pct", "elevation_deg", "azimuth_deg", "axis_deg", "translation_mm")
+BUDGET_KEYS = (
+    "center_px",
+    "north_px",
+    "radius_pct",
+    "elevation_deg",
+    "azimuth_deg",
+    "axis_deg",
+    "translation_mm",
+)
 """The entries of :func:`kos_errors`, in the order ``kosnet eval`` prints them."""
 
 
@@ -97,7 +105,9 @@ class EvalResult:
         }
 
 
-def kos_errors(det: Any, truth_kos: Any, cam_from_obj: np.ndarray, camera: Any, obj: ObjectModel) -> dict[str, float]:
+def kos_errors(
+    det: Any, truth_kos: Any, cam_from_obj: np.ndarray, camera: Any, obj: ObjectModel
+) -> dict[str, float]:
     """Where a matched detection's error comes from, in the KOS terms (DESIGN section 4).
 
     Returns:

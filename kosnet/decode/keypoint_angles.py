@@ -76,7 +76,9 @@ def keypoint_log_likelihood(
         p = R @ points[s.index] + t  # (N, 3)
         z = p[:, 2]
         safe = np.where(z > 1e-9, z, 1.0)
-        uv = np.stack([camera.fx * p[:, 0] / safe + camera.cx, camera.fy * p[:, 1] / safe + camera.cy], axis=1)
+        uv = np.stack(
+            [camera.fx * p[:, 0] / safe + camera.cx, camera.fy * p[:, 1] / safe + camera.cy], axis=1
+        )
         w, V = np.linalg.eigh(0.5 * (s.cov_px2 + s.cov_px2.T))
         info = (V / np.maximum(w, std_floor_px**2)) @ V.T
         d = uv - s.px

@@ -360,7 +360,9 @@ def decode_kosnet(
         # KP7: the box crossings (+x, -x, +y, -y, -z). A continuous symmetry about z leaves only -z defined.
         extra_channels = [6] if obj.symmetry.is_continuous_z else [2, 3, 4, 5, 6]
         extra_peaks = {
-            c: find_peaks(kp[c], threshold=config.north_threshold, max_peaks=4 * config.max_detections, nms_cells=1)
+            c: find_peaks(
+                kp[c], threshold=config.north_threshold, max_peaks=4 * config.max_detections, nms_cells=1
+            )
             for c in (extra_channels if kp.shape[0] == 7 else [])
         }
         for pk in centres:

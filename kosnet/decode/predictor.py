@@ -130,8 +130,8 @@ class Predictor:
     """A loaded network ready to run on images.
 
     Args:
-        weights: a shipped name (``kosnet-small``, ``kosnet-kp7-small``, ``dope-small``) or a ``.safetensors`` path (its
-            ``.json`` sidecar beside it). The sha256 is checked before loading.
+        weights: a shipped name (``kosnet-small``, ``kosnet-kp7-small``, ``dope-small``) or a
+            ``.safetensors`` path (its ``.json`` sidecar beside it). The sha256 is checked before loading.
         precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; faster for large inputs and batches on CPUs
             with AMX/AVX-512, no faster for one 128x128 image). The model runs channels_last, which is
             about 6x faster than NCHW on these CPUs for batch 1 (``benchmarks/bench_model.py``).

@@ -95,7 +95,7 @@ class KOSParams:
         }
 
     @classmethod
-    def from_json(cls, doc: dict[str, object]) -> "KOSParams":
+    def from_json(cls, doc: dict[str, object]) -> KOSParams:
         """Inverse of :meth:`to_json`."""
         return cls(
             center_px=np.asarray(doc["center_px"], dtype=np.float64),
@@ -306,8 +306,12 @@ def kos_jacobian(cam_from_obj: np.ndarray, camera: CameraIntrinsics, obj: Object
     e1 = np.array([1.0 - rx * rx * s, -rx * ry * s, -rx])
     e2 = np.array([-rx * ry * s, 1.0 - ry * ry * s, -ry])
     # de/dr: columns are d/drx, d/dry, d/drz.
-    de1 = np.array([[-2 * rx * s, 0.0, rx * rx * s * s], [-ry * s, -rx * s, rx * ry * s * s], [-1.0, 0.0, 0.0]])
-    de2 = np.array([[-ry * s, -rx * s, rx * ry * s * s], [0.0, -2 * ry * s, ry * ry * s * s], [0.0, -1.0, 0.0]])
+    de1 = np.array(
+        [[-2 * rx * s, 0.0, rx * rx * s * s], [-ry * s, -rx * s, rx * ry * s * s], [-1.0, 0.0, 0.0]]
+    )
+    de2 = np.array(
+        [[-ry * s, -rx * s, rx * ry * s * s], [0.0, -2 * ry * s, ry * ry * s * s], [0.0, -1.0, 0.0]]
+    )
     dr = np.zeros((3, 6))
     dr[:, 3:6] = P @ R
     for row, axis in ((5, 0), (6, 2)):

@@ -203,7 +203,16 @@ class GLState:
         closed = bool(mesh.is_volume)
         nbytes = verts.nbytes + faces.nbytes
         buf = MeshBuffers(
-            vbo, ibo, center, radius, closed, len(faces), nbytes, content_hash, normal_spread(verts, faces), mesh
+            vbo,
+            ibo,
+            center,
+            radius,
+            closed,
+            len(faces),
+            nbytes,
+            content_hash,
+            normal_spread(verts, faces),
+            mesh,
         )
         self._meshes.put(key, buf, nbytes)
         return buf

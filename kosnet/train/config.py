@@ -110,7 +110,9 @@ class TrainConfig:
             if not (isinstance(weight, (int, float)) and math.isfinite(weight) and weight >= 0):
                 raise field_error(TrainConfigError, f"loss_weights.{head}", "a finite weight >= 0", weight)
         object.__setattr__(self, "loss_weights", {k: float(v) for k, v in dict(self.loss_weights).items()})
-        if not (isinstance(self.angle_ce, (int, float)) and math.isfinite(self.angle_ce) and self.angle_ce >= 0):
+        if not (
+            isinstance(self.angle_ce, (int, float)) and math.isfinite(self.angle_ce) and self.angle_ce >= 0
+        ):
             raise field_error(TrainConfigError, "angle_ce", "a finite weight >= 0", self.angle_ce)
         object.__setattr__(self, "angle_ce", float(self.angle_ce))
         if self.precision not in PRECISIONS:

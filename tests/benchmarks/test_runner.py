@@ -18,7 +18,15 @@ def _results():
             {"name": "track_constant_velocity", "median_update_ms": 6.5, "growth": 1.05},
             {"name": "track_relinearize", "median_update_cpu_ms": 5.0},
         ],
-        "model": [{"kind": "target", "name": "small_400_bf16_speedup_over_fp32", "value": 2.4, "target": 3.0, "met": False}],
+        "model": [
+            {
+                "kind": "target",
+                "name": "small_400_bf16_speedup_over_fp32",
+                "value": 2.4,
+                "target": 3.0,
+                "met": False,
+            }
+        ],
     }
 
 

@@ -20,7 +20,23 @@ def test_predict_writes_a_valid_document_an_overlay_and_fd_covariances(tmp_path,
     cam = tmp_path / "cam.json"
     cam.write_text(json.dumps(view.camera.to_json()))
     out, overlay = tmp_path / "det.json", tmp_path / "overlay.png"
-    assert main(["predict", str(image), "--camera", str(cam), "--object", "mug", "--overlay", str(overlay), "--out", str(out)]) == 0
+    assert (
+        main(
+            [
+                "predict",
+                str(image),
+                "--camera",
+                str(cam),
+                "--object",
+                "mug",
+                "--overlay",
+                str(overlay),
+                "--out",
+                str(out),
+            ]
+        )
+        == 0
+    )
     doc = json.loads(out.read_text())
     parsed = parse_detections(doc)
     assert all(d.object == "mug" for d in parsed.detections)
@@ -35,8 +51,28 @@ def test_predict_writes_a_valid_document_an_overlay_and_fd_covariances(tmp_path,
 
 def test_eval_reports_every_field_on_a_tiny_dataset(tmp_path, capsys):
     data = tmp_path / "ds"
-    assert main(["render", "--out", str(data), "--objects", "mug", "--scenes", "1", "--images-per-scene", "2",
-                 "--resolution", "128x128", "--seed", "5", "--uncertainty", "spike"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                "--out",
+                str(data),
+                "--objects",
+                "mug",
+                "--scenes",
+                "1",
+                "--images-per-scene",
+                "2",
+                "--resolution",
+                "128x128",
+                "--seed",
+                "5",
+                "--uncertainty",
+                "spike",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     assert main(["eval", str(data), "--json", "--plots", str(tmp_path / "plots")]) == 0
     doc = json.loads(capsys.readouterr().out)
@@ -45,7 +81,13 @@ def test_eval_reports_every_field_on_a_tiny_dataset(tmp_path, capsys):
     assert mug["n"] >= 1 and 0.0 <= mug["auc_add"] <= 1.0 and 0.0 <= mug["recall"] <= 1.0
     assert set(doc["calibration"]) >= {"coverage_90", "nll"}
     assert set(mug["error_budget"]) == {
-        "center_px", "north_px", "radius_pct", "elevation_deg", "azimuth_deg", "axis_deg", "translation_mm"
+        "center_px",
+        "north_px",
+        "radius_pct",
+        "elevation_deg",
+        "azimuth_deg",
+        "axis_deg",
+        "translation_mm",
     }
     assert (tmp_path / "plots" / "accuracy_add.png").exists()
     assert main(["eval", str(data)]) == 0

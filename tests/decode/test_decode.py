@@ -33,7 +33,9 @@ def oracle_maps(objects_and_poses, keypoints=2, stds=None):
     by_object = {}
     for obj, T in objects_and_poses:
         s = stds or {"elevation": math.radians(4), "azimuth": math.radians(4), "inplane_x": math.radians(4)}
-        by_object.setdefault(obj.name, (obj, []))[1].append(InstanceTarget.from_pose(T, CAM, obj, keypoint_count=keypoints, stds=s))
+        by_object.setdefault(obj.name, (obj, []))[1].append(
+            InstanceTarget.from_pose(T, CAM, obj, keypoint_count=keypoints, stds=s)
+        )
     for obj, inst in by_object.values():
         for k, v in kosnet_targets(inst, OUT_HW, keypoints).items():
             maps.setdefault(k, []).append(v)
@@ -66,7 +68,9 @@ def test_gaussian_pose_covariance_covers_the_error():
     rng = np.random.default_rng(0)
     nees = []
     for _ in range(20):
-        T = mug_pose(azimuth_deg=rng.uniform(0, 360), elevation_deg=rng.uniform(-10, 50), roll=rng.uniform(0, 6))
+        T = mug_pose(
+            azimuth_deg=rng.uniform(0, 360), elevation_deg=rng.uniform(-10, 50), roll=rng.uniform(0, 6)
+        )
         maps, objs = oracle_maps([(mug, T)])
         dets = decode_kosnet(maps, objs, CAM)
         assert len(dets) == 1
@@ -78,8 +82,11 @@ def test_gaussian_pose_covariance_covers_the_error():
 
 def test_two_instances_of_two_objects():
     mug, plate = load_object("mug"), load_object("plate")
-    poses = [(mug, mug_pose(shift=(-0.12, -0.1), distance=0.9)), (mug, mug_pose(azimuth_deg=120, shift=(0.12, 0.1), distance=0.9)),
-             (plate, mug_pose(azimuth_deg=10, elevation_deg=60, shift=(0.13, -0.12), distance=1.0))]
+    poses = [
+        (mug, mug_pose(shift=(-0.12, -0.1), distance=0.9)),
+        (mug, mug_pose(azimuth_deg=120, shift=(0.12, 0.1), distance=0.9)),
+        (plate, mug_pose(azimuth_deg=10, elevation_deg=60, shift=(0.13, -0.12), distance=1.0)),
+    ]
     maps, objs = oracle_maps(poses)
     dets = decode_kosnet(maps, objs, CAM)
     names = sorted(d.object for d in dets)
@@ -88,8 +95,12 @@ def test_two_instances_of_two_objects():
 
 def test_empty_image_gives_no_detections():
     zeros = {
-        "keypoints": np.zeros((2, *OUT_HW)), "links": np.zeros((2, *OUT_HW)), "circle": np.zeros((1, *OUT_HW)),
-        "elevation": np.zeros((36, *OUT_HW)), "azimuth": np.zeros((72, *OUT_HW)), "inplane_x": np.zeros((72, *OUT_HW)),
+        "keypoints": np.zeros((2, *OUT_HW)),
+        "links": np.zeros((2, *OUT_HW)),
+        "circle": np.zeros((1, *OUT_HW)),
+        "elevation": np.zeros((36, *OUT_HW)),
+        "azimuth": np.zeros((72, *OUT_HW)),
+        "inplane_x": np.zeros((72, *OUT_HW)),
     }
     assert decode_kosnet(zeros, [load_object("mug")], CAM) == []
 
@@ -114,7 +125,9 @@ def test_mapping_back_to_the_original_camera():
     mug = load_object("mug")
     T = mug_pose()
     truth_orig = kos_from_pose(T, original, mug)
-    inst = InstanceTarget.from_pose(T, boxed, mug, stds={"elevation": 0.07, "azimuth": 0.07, "inplane_x": 0.07})
+    inst = InstanceTarget.from_pose(
+        T, boxed, mug, stds={"elevation": 0.07, "azimuth": 0.07, "inplane_x": 0.07}
+    )
     maps = kosnet_targets([inst], OUT_HW)
     (d,) = decode_kosnet(maps, [mug], boxed)
     back = to_original_camera(d, scale, pad, original, mug)
@@ -180,7 +193,7 @@ def test_kp7_handle_keypoint_recovers_an_unlearned_azimuth(azimuth):
 
 
 def test_kp7_leaves_a_symmetric_objects_azimuth_to_the_network():
-    """The plate's +-x, +-y crossings are undefined (free rotation about z): they must not move its azimuth."""
+    """The plate's +-x, +-y crossings are undefined (free rotation about z): its azimuth is the network's."""
     plate = load_object("plate")
     T = mug_pose(azimuth_deg=60.0, elevation_deg=35.0)
     maps, objs = oracle_maps([(plate, T)], keypoints=7)
@@ -241,7 +254,13 @@ def test_radius_of_a_blurred_ring_is_unbiased(width):
     errors = []
     for d in (0.3, 0.45, 0.6):
         T = mug_pose(distance=d)
-        inst = InstanceTarget.from_pose(T, CAM, mug, keypoint_count=2, stds={k: math.radians(4) for k in ("elevation", "azimuth", "inplane_x")})
+        inst = InstanceTarget.from_pose(
+            T,
+            CAM,
+            mug,
+            keypoint_count=2,
+            stds={k: math.radians(4) for k in ("elevation", "azimuth", "inplane_x")},
+        )
         maps = kosnet_targets([inst], OUT_HW, 2, TargetConfig(circle_sigma_cells=0.75 * width))
         (det,) = decode_kosnet(maps, [mug], CAM)
         errors.append(det.radius_px / kos_from_pose(T, CAM, mug).radius_px - 1.0)

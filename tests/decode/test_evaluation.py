@@ -16,7 +16,9 @@ from tests.decode.test_decode import CAM, mug_pose
 
 def _det(T):
     k = kos_from_pose(T, CAM, load_object("mug"))
-    return SimpleNamespace(center_px=k.center_px, north_px=k.north_px, radius_px=k.radius_px, cam_from_object=T)
+    return SimpleNamespace(
+        center_px=k.center_px, north_px=k.north_px, radius_px=k.radius_px, cam_from_object=T
+    )
 
 
 def _rot_z(angle):
@@ -31,8 +33,12 @@ def test_a_turn_about_the_object_axis_is_pure_azimuth():
     T = mug_pose(azimuth_deg=40.0, elevation_deg=25.0)
     e = kos_errors(_det(T @ _rot_z(math.radians(10.0))), kos_from_pose(T, CAM, mug), T, CAM, mug)
     assert e["azimuth_deg"] == pytest.approx(10.0, abs=1e-6)
-    assert e["elevation_deg"] == pytest.approx(0.0, abs=1e-6) and e["axis_deg"] == pytest.approx(0.0, abs=1e-5)
-    assert e["center_px"] == pytest.approx(0.0, abs=1e-9) and e["translation_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert e["elevation_deg"] == pytest.approx(0.0, abs=1e-6) and e["axis_deg"] == pytest.approx(
+        0.0, abs=1e-5
+    )
+    assert e["center_px"] == pytest.approx(0.0, abs=1e-9) and e["translation_mm"] == pytest.approx(
+        0.0, abs=1e-9
+    )
     assert e["north_px"] == pytest.approx(0.0, abs=1e-6) and e["radius_pct"] == pytest.approx(0.0, abs=1e-9)
 
 
@@ -44,7 +50,9 @@ def test_distance_and_a_missing_north_point():
     det = _det(far)
     det.north_px = None
     e = kos_errors(det, kos_from_pose(T, CAM, mug), T, CAM, mug)
-    assert e["radius_pct"] == pytest.approx(100 * (kos_from_pose(far, CAM, mug).radius_px / kos_from_pose(T, CAM, mug).radius_px - 1))
+    assert e["radius_pct"] == pytest.approx(
+        100 * (kos_from_pose(far, CAM, mug).radius_px / kos_from_pose(T, CAM, mug).radius_px - 1)
+    )
     assert -10.0 < e["radius_pct"] < -8.0 and math.isnan(e["north_px"])
     assert e["translation_mm"] == pytest.approx(100 * np.linalg.norm(T[:3, 3]), rel=1e-9)
 
@@ -53,6 +61,8 @@ def test_symmetric_objects_have_no_azimuth_error():
     plate = load_object("plate")
     T = mug_pose()
     k = kos_from_pose(T, CAM, plate)
-    det = SimpleNamespace(center_px=k.center_px, north_px=k.north_px, radius_px=k.radius_px, cam_from_object=T @ _rot_z(1.0))
+    det = SimpleNamespace(
+        center_px=k.center_px, north_px=k.north_px, radius_px=k.radius_px, cam_from_object=T @ _rot_z(1.0)
+    )
     e = kos_errors(det, k, T, CAM, plate)
     assert math.isnan(e["azimuth_deg"]) and e["axis_deg"] == pytest.approx(0.0, abs=1e-5)

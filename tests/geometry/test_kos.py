@@ -188,7 +188,9 @@ def test_behind_camera_and_inside_sphere_raise():
 
 def _kos_vector(T):
     p = kos_from_pose(T, CAM, MUG)
-    return np.array([*p.center_px, p.radius_px, p.azimuth, p.elevation, p.inplane_x, p.inplane_z, *p.north_px])
+    return np.array(
+        [*p.center_px, p.radius_px, p.azimuth, p.elevation, p.inplane_x, p.inplane_z, *p.north_px]
+    )
 
 
 def test_jacobian_matches_central_differences():

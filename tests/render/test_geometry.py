@@ -150,7 +150,9 @@ def test_more_objects_than_the_alpha_ids_take_the_two_pass_path(camera, sphere, 
     import kosnet.render.renderer as renderer_module
 
     objects = [
-        SceneObject(sphere, make_pose(t=(0.05 * (i - 1), 0.02 * (i % 2), 0.5 + 0.1 * i)), color=(0.2 * i, 0.5, 0.3))
+        SceneObject(
+            sphere, make_pose(t=(0.05 * (i - 1), 0.02 * (i % 2), 0.5 + 0.1 * i)), color=(0.2 * i, 0.5, 0.3)
+        )
         for i in range(3)
     ]
     scene = Scene(objects, background=(0.9, 0.2, 0.1))  # a red background: z must not inherit it

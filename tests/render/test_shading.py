@@ -211,7 +211,12 @@ def test_auto_vertex_shading_matches_per_pixel_where_it_is_chosen(torus, size, l
         if light == "sun"
         else [PointLight(position=(0.2, -0.2, 0.1), color=(1.0, 1.0, 1.0), intensity=0.15)]
     )
-    obj = SceneObject(torus, make_pose((0.9, 0.3, 0.2), (0.0, 0.0, 0.45)), color=(0.8, 0.4, 0.2), material=Material(roughness=0.5))
+    obj = SceneObject(
+        torus,
+        make_pose((0.9, 0.3, 0.2), (0.0, 0.0, 0.45)),
+        color=(0.8, 0.4, 0.2),
+        material=Material(roughness=0.5),
+    )
     scene = Scene([obj], background=(0.2, 0.3, 0.4), lights=lights)
     auto = Renderer(cam)
     assert auto.shading_rate(obj) == "vertex"

@@ -168,7 +168,11 @@ def test_steps_and_epochs_are_exclusive():
 
 @pytest.mark.parametrize(
     ("extra", "field"),
-    [(["--angle-ce", "-1"], "angle_ce"), (["--angle-ce", "nan"], "angle_ce"), (["--rerun-every", "0"], "rerun_every")],
+    [
+        (["--angle-ce", "-1"], "angle_ce"),
+        (["--angle-ce", "nan"], "angle_ce"),
+        (["--rerun-every", "0"], "rerun_every"),
+    ],
 )
 def test_bad_angle_ce_and_rerun_every_are_one_line_errors(tmp_path, fake_dataset, capsys, extra, field):
     argv = ["--data", "d", "--out", str(tmp_path / "o"), "--steps", "1", "--batch-size", "2"]

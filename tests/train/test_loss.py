@@ -52,7 +52,6 @@ def test_angle_cross_entropy_is_least_at_the_target_and_chance_when_flat():
 
 
 def test_angle_cross_entropy_weighs_objects_blocks_and_samples():
-    K = 4
     g1, g2 = np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0, 0.0])
     G = np.ones((1, 1))
     target = torch.cat([_volume(g1, G), _volume(g2, G)], dim=1)  # two objects, one pixel
@@ -74,7 +73,10 @@ def _outputs_and_batch(seed: int = 0):
     rng = torch.Generator().manual_seed(seed)
     heads = {"keypoints": 2, "links": 2, "circle": 1, "elevation": 36, "azimuth": 72, "inplane_x": 72}
     batch = {k: torch.rand(2, c, 4, 4, generator=rng) for k, c in heads.items()}
-    outs = {k: [torch.rand(2, c, 4, 4, generator=rng, requires_grad=True) for _ in range(2)] for k, c in heads.items()}
+    outs = {
+        k: [torch.rand(2, c, 4, 4, generator=rng, requires_grad=True) for _ in range(2)]
+        for k, c in heads.items()
+    }
     return {"stages": outs}, batch
 
 

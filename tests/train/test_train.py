@@ -124,7 +124,9 @@ def test_kp2_weights_warm_start_kp7(tmp_path):
     )
     a, b = first.model.state_dict(), kp7.model.state_dict()
     shared = [k for k in a if k in b and a[k].shape == b[k].shape and a[k].is_floating_point()]
-    assert any(k.startswith("backbone.") for k in shared) and any(k.startswith("stages.azimuth.") for k in shared)
+    assert any(k.startswith("backbone.") for k in shared) and any(
+        k.startswith("stages.azimuth.") for k in shared
+    )
     for key in shared:
         if "running" not in key:
             assert torch.allclose(a[key], b[key], atol=1e-6), key
@@ -240,9 +242,7 @@ def test_rerun_recording_holds_losses_samples_and_histograms(tmp_path):
     from tests.rrd import read_column, read_entities
 
     data = SyntheticKosDataset(4, (32, 32), "kosnet-kp2", objects=("mug", "plate"))
-    config = TrainConfig(
-        objects=("mug", "plate"), steps=4, batch_size=2, precision="fp32", angle_ce=0.5
-    )
+    config = TrainConfig(objects=("mug", "plate"), steps=4, batch_size=2, precision="fp32", angle_ce=0.5)
     rrd = tmp_path / "train.rrd"
     train(config, data, tmp_path / "run", progress=False, rerun=rrd, rerun_every=2)
     assert rrd.is_file() and not (tmp_path / "train.rrd.partial").exists()
@@ -277,7 +277,14 @@ def test_rerun_recording_of_a_dope_run_holds_its_maps(tmp_path):
 
     data = SyntheticKosDataset(2, (32, 32), "dope")
     rrd = tmp_path / "dope.rrd"
-    train(TrainConfig(arch="dope", steps=2, batch_size=2, precision="fp32"), data, tmp_path / "r", progress=False, rerun=rrd, rerun_every=1)
+    train(
+        TrainConfig(arch="dope", steps=2, batch_size=2, precision="fp32"),
+        data,
+        tmp_path / "r",
+        progress=False,
+        rerun=rrd,
+        rerun_every=1,
+    )
     e = read_entities(rrd)
     for source in ("target", "pred"):
         for key in ("centroid", "corners"):
