@@ -183,17 +183,24 @@ def run_comparison(quick: bool = False) -> list[dict[str, Any]]:
     return rows
 
 
-def run_tracking(quick: bool = False) -> list[dict[str, Any]]:
-    """Tracker update cost over a long two-camera sequence, for both motion models."""
-    from fusion import Tracker
+def _two_camera_sequence(n_frames: int) -> tuple[Any, list[tuple[float, Any]]]:
+    """A simulated mug seen by two cameras, no gaps: (the sequence, [(t, parsed views)] per frame)."""
     from fusion.simulate import simulate_sequence
     from kosnet.objects import load_object
     from kosnet.schema import parse_views
 
-    mug = load_object("mug")
+    seq = simulate_sequence(
+        load_object("mug"), n_frames, np.random.default_rng(5), n_cameras=2, gap_frames=()
+    )
+    return seq, [(f["t"], parse_views(f["views"])) for f in seq.frames]
+
+
+def run_tracking(quick: bool = False) -> list[dict[str, Any]]:
+    """Tracker update cost over a long two-camera sequence, for both motion models."""
+    from fusion import Tracker
+
     n_frames = 300 if quick else 1000
-    seq = simulate_sequence(mug, n_frames, np.random.default_rng(5), n_cameras=2, gap_frames=())
-    frames = [(f["t"], parse_views(f["views"])) for f in seq.frames]
+    _, frames = _two_camera_sequence(n_frames)
     rows = []
     for motion in ("random_walk", "constant_velocity"):
         tracker = Tracker(motion=motion)
@@ -227,16 +234,11 @@ RELINEARIZE_THRESHOLDS = ((0.01, 0.1), (0.02, 0.3), (0.03, 0.3))
 def run_relinearize(quick: bool = False) -> list[dict[str, Any]]:
     """Constant-velocity tracking cost and accuracy for each of ``RELINEARIZE_THRESHOLDS``."""
     from fusion import Tracker
-    from fusion.simulate import simulate_sequence
     from fusion.tracking import TrackerConfig
     from kosnet.geometry.se3 import rotation_angle
-    from kosnet.objects import load_object
-    from kosnet.schema import parse_views
 
-    mug = load_object("mug")
     n_frames = 150 if quick else 300
-    seq = simulate_sequence(mug, n_frames, np.random.default_rng(5), n_cameras=2, gap_frames=())
-    frames = [(f["t"], parse_views(f["views"])) for f in seq.frames]
+    seq, frames = _two_camera_sequence(n_frames)
     rows = []
     for pose_thr, vel_thr in RELINEARIZE_THRESHOLDS:
         config = TrackerConfig(relinearize_threshold=pose_thr, relinearize_velocity_threshold=vel_thr)

@@ -83,12 +83,10 @@ def run(args: argparse.Namespace) -> int:
         )
     from kosnet.decode.evaluation import BUDGET_KEYS
 
-    keys = BUDGET_KEYS
-
     print("median errors of matched instances:")
-    print(f"{'object':<10} " + " ".join(f"{k:>14}" for k in keys))
+    print(f"{'object':<10} " + " ".join(f"{k:>14}" for k in BUDGET_KEYS))
     for name, s in doc["objects"].items():
         budget = s.get("error_budget") or {}
-        cells = [("-" if budget.get(k) is None else f"{budget[k]:.2f}") for k in keys]
+        cells = [("-" if budget.get(k) is None else f"{budget[k]:.2f}") for k in BUDGET_KEYS]
         print(f"{name:<10} " + " ".join(f"{c:>14}" for c in cells))
     return 0

@@ -74,16 +74,13 @@ def keypoint_log_likelihood(
     total = np.zeros(R.shape[0])
     for s in sightings:
         p = R @ points[s.index] + t  # (N, 3)
-        z = p[:, 2]
-        safe = np.where(z > 1e-9, z, 1.0)
-        uv = np.stack(
-            [camera.fx * p[:, 0] / safe + camera.cx, camera.fy * p[:, 1] / safe + camera.cy], axis=1
-        )
+        in_front = p[:, 2] > 1e-9
+        uv = camera.project(np.where(in_front[:, None], p, [0.0, 0.0, 1.0]))
         w, V = np.linalg.eigh(0.5 * (s.cov_px2 + s.cov_px2.T))
         info = (V / np.maximum(w, std_floor_px**2)) @ V.T
         d = uv - s.px
         m2 = np.einsum("ni,ij,nj->n", d, info, d)
-        lik = np.where(z > 1e-9, np.exp(-0.5 * m2), 0.0)
+        lik = np.where(in_front, np.exp(-0.5 * m2), 0.0)
         total += np.log(OUTLIER_EPS + lik)
     return total
 

@@ -130,6 +130,10 @@ def _radius(circle: np.ndarray, x: float, y: float, cfg: DecodeConfig) -> tuple[
     return r_cells * cfg.stride, max(std_px, cfg.min_radius_std_px)
 
 
+RING_WIDTHS = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
+"""Ring widths tried by :func:`_fit_ring`, in units of the target's ``ring_sigma_cells``."""
+
+
 def _fit_ring(circle: np.ndarray, x: float, y: float, r0: float, sigma: float) -> float:
     """The ring radius (cells) whose template best matches the map near ``r0`` (normalised correlation).
 
@@ -163,10 +167,6 @@ def _fit_ring(circle: np.ndarray, x: float, y: float, r0: float, sigma: float) -
         if score[k] > best[0]:
             best = (float(score[k]), r)
     return best[1]
-
-
-RING_WIDTHS = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)
-"""Ring widths tried by :func:`_fit_ring`, in units of the target's ``ring_sigma_cells``."""
 
 
 def _ideal_ring_var(sigma: float) -> float:
@@ -357,13 +357,14 @@ def decode_kosnet(
             if kp.shape[0] > 1
             else []
         )
-        # KP7: the box crossings (+x, -x, +y, -y, -z). A continuous symmetry about z leaves only -z defined.
+        # KP7: the box crossings (+x, -x, +y, -y, -z), read only when they are used. A continuous
+        # symmetry about z leaves only -z defined.
         extra_channels = [6] if obj.symmetry.is_continuous_z else [2, 3, 4, 5, 6]
         extra_peaks = {
             c: find_peaks(
                 kp[c], threshold=config.north_threshold, max_peaks=4 * config.max_detections, nms_cells=1
             )
-            for c in (extra_channels if kp.shape[0] == 7 else [])
+            for c in (extra_channels if kp.shape[0] == 7 and config.use_crossings else [])
         }
         for pk in centres:
             center_px = np.array([cell_to_pixel(pk.x, s), cell_to_pixel(pk.y, s)], dtype=np.float64)
@@ -397,7 +398,7 @@ def decode_kosnet(
                 north_px=north_px,
                 north_cov_px2=north_cov,
             )
-            if extra and config.use_crossings:
+            if extra:
                 det = replace(det, azimuth_hist=refine_azimuth(det, camera, obj, extra))
             if with_pose:
                 try:

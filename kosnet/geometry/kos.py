@@ -194,13 +194,27 @@ def kos_from_pose(cam_from_obj: np.ndarray, camera: CameraIntrinsics, obj: Objec
 
 
 def _any_rotation_to_minus_z(v: np.ndarray) -> np.ndarray:
-    """A rotation R0 with R0 @ v = (0, 0, -1): its third row is -v, the rest any right-handed completion."""
-    helper = np.array([1.0, 0.0, 0.0]) if abs(v[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    """Rotations R0 with R0 @ v = (0, 0, -1) for unit vectors v (..., 3) -> (..., 3, 3): the third row
+    is -v, the rest any right-handed completion."""
+    helper = np.where((np.abs(v[..., :1]) < 0.9), [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
     row0 = np.cross(helper, v)
-    row0 /= np.linalg.norm(row0)
+    row0 /= np.linalg.norm(row0, axis=-1, keepdims=True)
     row2 = -v
     row1 = np.cross(row2, row0)
-    return np.stack([row0, row1, row2])
+    return np.stack([row0, row1, row2], axis=-2)
+
+
+def _translation_from_center(
+    center_px: np.ndarray, radius_px: float, camera: CameraIntrinsics, R_s: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """(unit ray r through the centre pixel, translation d r) from the centre and the circle's radius."""
+    radius = float(radius_px)
+    if not math.isfinite(radius) or radius <= 0.0:
+        raise field_error(GeometryError, "radius_px", "a positive finite radius", radius)
+    u, w = (float(c) for c in center_px)
+    ray = np.array([(u - camera.cx) / camera.fx, (w - camera.cy) / camera.fy, 1.0])
+    r = ray / np.linalg.norm(ray)
+    return r, R_s * math.sqrt(1.0 + (camera.focal_px / radius) ** 2) * r
 
 
 def pose_from_kos(
@@ -225,13 +239,7 @@ def pose_from_kos(
     if inplane not in ("auto", "x", "z"):
         raise field_error(KosnetError, "inplane", '"auto", "x" or "z"', inplane)
     R_s, _ = _check_object(obj)
-    radius = float(params.radius_px)
-    if not math.isfinite(radius) or radius <= 0.0:
-        raise field_error(GeometryError, "radius_px", "a positive finite radius", radius)
-    u, w = (float(c) for c in params.center_px)
-    ray = np.array([(u - camera.cx) / camera.fx, (w - camera.cy) / camera.fy, 1.0])
-    r = ray / np.linalg.norm(ray)
-    d = R_s * math.sqrt(1.0 + (camera.focal_px / radius) ** 2)
+    r, t = _translation_from_center(params.center_px, params.radius_px, camera, R_s)
     v = viewpoint_vector(params.azimuth, params.elevation)
     R0 = _any_rotation_to_minus_z(v)
     if inplane == "auto":
@@ -247,7 +255,7 @@ def pose_from_kos(
     Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     T = np.eye(4)
     T[:3, :3] = ray_rotation(r) @ Rz @ R0
-    T[:3, 3] = d * r
+    T[:3, 3] = t
     return T
 
 
@@ -371,27 +379,13 @@ def poses_from_kos_z(
         ``(R, t)``: (N, 3, 3) rotations ``cam_from_obj[:3, :3]`` and the shared (3,) translation.
     """
     R_s, _ = _check_object(obj)
-    radius = float(radius_px)
-    if not math.isfinite(radius) or radius <= 0.0:
-        raise field_error(GeometryError, "radius_px", "a positive finite radius", radius)
+    r, t = _translation_from_center(center_px, radius_px, camera, R_s)
     az = np.asarray(azimuth, dtype=np.float64).reshape(-1)
     el = np.asarray(elevation, dtype=np.float64).reshape(-1)
     ce = np.cos(el)
-    v = np.stack([ce * np.cos(az), ce * np.sin(az), np.sin(el)], axis=1)
-    # _any_rotation_to_minus_z, row by row.
-    helper = np.where((np.abs(v[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-    row0 = np.cross(helper, v)
-    row0 /= np.linalg.norm(row0, axis=1, keepdims=True)
-    row2 = -v
-    row1 = np.cross(row2, row0)
-    R0 = np.stack([row0, row1, row2], axis=1)
+    R0 = _any_rotation_to_minus_z(np.stack([ce * np.cos(az), ce * np.sin(az), np.sin(el)], axis=1))
     phi = float(inplane_z) - np.arctan2(R0[:, 1, 2], R0[:, 0, 2])
     c, s = np.cos(phi), np.sin(phi)
     Rz = np.zeros((az.size, 3, 3))
     Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = c, -s, s, c, 1.0
-    u, w = (float(x) for x in center_px)
-    ray = np.array([(u - camera.cx) / camera.fx, (w - camera.cy) / camera.fy, 1.0])
-    r = ray / np.linalg.norm(ray)
-    R = ray_rotation(r) @ Rz @ R0
-    t = R_s * math.sqrt(1.0 + (camera.focal_px / radius) ** 2) * r
-    return R, t
+    return ray_rotation(r) @ Rz @ R0, t

@@ -498,9 +498,14 @@ def _decode(rgba: np.ndarray, depth_id: np.ndarray) -> tuple[np.ndarray, np.ndar
 
     rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)  # cv2 drops alpha several times faster than numpy
     depth, ids = cv2.split(depth_id)
+    return rgb, depth, _instance(ids)
+
+
+def _instance(ids: np.ndarray) -> np.ndarray:
+    """Stored ids (index + 1, 0 where empty; float or uint8) -> int32 instance, -1 where empty."""
     instance = ids.astype(np.int32)
     instance -= 1
-    return rgb, depth, instance
+    return instance
 
 
 def _decode_one_pass(rgba: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -509,8 +514,7 @@ def _decode_one_pass(rgba: np.ndarray, depth: np.ndarray) -> tuple[np.ndarray, n
 
     rgb = cv2.cvtColor(rgba, cv2.COLOR_RGBA2RGB)
     ids = cv2.extractChannel(rgba, 3)
-    instance = ids.astype(np.int32)
-    instance -= 1
+    instance = _instance(ids)
     z = depth.copy()
     z[ids == 0] = 0.0  # the clear left the background colour there
     return rgb, z, instance

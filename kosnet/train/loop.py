@@ -134,7 +134,8 @@ def warm_start(model: nn.Module, state: dict[str, torch.Tensor]) -> tuple[list[s
     copied = [k for k, v in state.items() if k in own and own[k].shape == v.shape]
     own.update({k: state[k] for k in copied})
     model.load_state_dict(own)
-    return copied, [k for k in own if k not in set(copied)]
+    done = set(copied)
+    return copied, [k for k in own if k not in done]
 
 
 def _check_resume(config: TrainConfig, saved: dict[str, Any]) -> None:
@@ -401,26 +402,20 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
                 throughput.append(images_per_s)
                 window.append(values)
                 loss_names = list(per_head)
+                losses = dict(zip(per_head, values[1:], strict=True))
                 if log_file is not None:
                     record = {
                         "step": step,
                         "epoch": step / steps_per_epoch,
                         "loss": values[0],
-                        "losses": dict(zip(per_head, values[1:], strict=True)),
+                        "losses": losses,
                         "lr": lr,
                         "images_per_s": images_per_s,
                     }
                     log_file.write(json.dumps(record) + "\n")
                     log_file.flush()
                 if recorder is not None:
-                    recorder.step(
-                        step,
-                        {"loss": values[0], **dict(zip(per_head, values[1:], strict=True))},
-                        lr,
-                        images_per_s,
-                        batch,
-                        outputs,
-                    )
+                    recorder.step(step, {"loss": values[0], **losses}, lr, images_per_s, batch, outputs)
                 bar.update(config.batch_size)
                 bar.set_postfix(loss=f"{values[0]:.4g}", refresh=False)
                 if step % config.log_every == 0 or step == total:
