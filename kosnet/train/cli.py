@@ -111,6 +111,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="angle-target spreads: finite-difference labels or the constant 3 deg",
     )
     parser.add_argument("--no-augment", action="store_true", help="turn off image augmentation")
+    parser.add_argument(
+        "--blur-sigma",
+        default=None,
+        metavar="LO,HI",
+        help="range of the augmentation's Gaussian-blur sigma in input pixels (default 0.1,2.0: the "
+        "paper's, for 400x400 inputs; 0.1,0.64 keeps its relative blur at 128x128)",
+    )
     parser.add_argument("--workers", type=int, default=0, metavar="W", help="DataLoader worker processes")
     parser.add_argument(
         "--checkpoint-every", type=int, default=500, metavar="N", help="steps between checkpoints"
@@ -138,6 +145,23 @@ def _parse_size(text: str) -> tuple[int, int]:
     if w <= 0 or h <= 0 or w % 8 or h % 8:
         raise field_error(TrainConfigError, "input_size", "positive multiples of 8", text)
     return w, h
+
+
+def _parse_blur_sigma(text: str | None) -> Any:
+    """The :class:`~kosnet.data.augment.AugmentConfig` for ``--blur-sigma LO,HI`` (the paper's
+    defaults when ``text`` is None)."""
+    from kosnet.data.augment import AugmentConfig
+
+    if text is None:
+        return AugmentConfig()
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise field_error(TrainConfigError, "blur_sigma", "LO,HI in pixels, e.g. 0.1,0.64", text) from None
+    try:
+        return AugmentConfig(blur_sigma_range=(lo, hi))
+    except KosnetError as err:
+        raise field_error(TrainConfigError, "blur_sigma", "0 < LO <= HI, finite", text) from err
 
 
 def _parse_loss_weights(items: list[str]) -> dict[str, float]:
@@ -240,7 +264,7 @@ def _run(args: argparse.Namespace) -> int:
         input_size=input_size,
         stride=8,
         uncertainty=args.uncertainty,
-        augment=not args.no_augment,
+        augment=False if args.no_augment else (args.blur_sigma is None or _parse_blur_sigma(args.blur_sigma)),
         seed=args.seed,
     )
     if objects is None:

@@ -190,3 +190,18 @@ def test_angle_ce_and_rerun_reach_the_run(tmp_path, fake_dataset, capsys):
     meta = json.loads((out / "model.json").read_text())
     assert meta["train_config"]["angle_ce"] == 0.5
     assert "azimuth_ce" in meta["metrics"]["final_losses"] and rrd.is_file()
+
+
+def test_blur_sigma_reaches_the_dataset_and_bad_values_are_one_line_errors(tmp_path, fake_dataset, capsys):
+    from kosnet.data.augment import AugmentConfig
+
+    argv = ["--data", "d", "--out", str(tmp_path / "o"), "--steps", "1", "--batch-size", "2"]
+    argv += ["--input-size", "32x32", "--no-progress"]
+    assert cli.run(_parse([*argv, "--blur-sigma", "0.1,0.64"])) == 0
+    assert fake_dataset[-1]["augment"] == AugmentConfig(blur_sigma_range=(0.1, 0.64))
+    assert cli.run(_parse([*argv, "--steps", "2"])) == 0
+    assert fake_dataset[-1]["augment"] is True  # the paper's defaults
+    for bad in ("0.5", "1,0.5", "0,1", "a,b"):
+        assert cli.run(_parse([*argv, "--out", str(tmp_path / "bad"), "--blur-sigma", bad])) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "blur_sigma" in err, err
