@@ -227,12 +227,13 @@ def run_tracking(quick: bool = False) -> list[dict[str, Any]]:
     return rows
 
 
-RELINEARIZE_THRESHOLDS = ((0.01, 0.1), (0.02, 0.3), (0.03, 0.3))
-"""(pose, velocity) iSAM2 relinearisation thresholds compared by :func:`run_relinearize`."""
+RELINEARIZE_SETTINGS = ((0.01, 0.1, 1), (0.02, 0.3, 1), (0.03, 0.3, 1), (0.02, 0.3, 3), (0.02, 0.3, 10))
+"""(pose threshold, velocity threshold, skip) iSAM2 relinearisation settings compared by
+:func:`run_relinearize` (the default is (0.02, 0.3, 3))."""
 
 
 def run_relinearize(quick: bool = False) -> list[dict[str, Any]]:
-    """Constant-velocity tracking cost and accuracy for each of ``RELINEARIZE_THRESHOLDS``."""
+    """Constant-velocity tracking cost and accuracy for each of ``RELINEARIZE_SETTINGS``."""
     from fusion import Tracker
     from fusion.tracking import TrackerConfig
     from kosnet.geometry.se3 import rotation_angle
@@ -240,8 +241,10 @@ def run_relinearize(quick: bool = False) -> list[dict[str, Any]]:
     n_frames = 150 if quick else 300
     seq, frames = _two_camera_sequence(n_frames)
     rows = []
-    for pose_thr, vel_thr in RELINEARIZE_THRESHOLDS:
-        config = TrackerConfig(relinearize_threshold=pose_thr, relinearize_velocity_threshold=vel_thr)
+    for pose_thr, vel_thr, skip in RELINEARIZE_SETTINGS:
+        config = TrackerConfig(
+            relinearize_threshold=pose_thr, relinearize_velocity_threshold=vel_thr, relinearize_skip=skip
+        )
         tracker = Tracker(motion="constant_velocity", config=config)
         cpu, rot, trans = [], [], []
         for i, (t, views) in enumerate(frames):
@@ -258,6 +261,7 @@ def run_relinearize(quick: bool = False) -> list[dict[str, Any]]:
                 "name": "track_relinearize",
                 "pose_threshold": pose_thr,
                 "velocity_threshold": vel_thr,
+                "skip": skip,
                 "frames": n_frames,
                 "median_update_cpu_ms": 1e3 * statistics.median(cpu[10:]),
                 "median_rotation_error_deg": statistics.median(rot),

@@ -150,31 +150,82 @@ class AngleTerm:
         h = np.asarray(hist, dtype=np.float64).reshape(-1)
         if h.shape[0] != bins.count:
             raise field_error(SchemaError, field, f"{bins.count} values", h.shape[0])
-        total = float(h.sum()) if np.all(np.isfinite(h)) else math.nan
-        if not math.isfinite(total) or np.any(h < 0.0) or total <= 0.0:
-            raise field_error(SchemaError, field, "finite, non-negative values, not all zero", h.tolist())
-        density = h / (total * bins.width)
+        return cls.from_histograms(h[None], bins, floor, (field,))[0]
+
+    @classmethod
+    def from_histograms(
+        cls,
+        hists: np.ndarray,
+        bins: AngleBins,
+        floor: float = DENSITY_FLOOR,
+        fields: Sequence[str] | None = None,
+    ) -> list[AngleTerm]:
+        """:meth:`from_histogram` of each row of ``hists`` (M, count), computed together.
+
+        The same terms as M single calls (a test pins it), several times faster for the handful of
+        histograms of one frame: the spline solve, the normalisation and the stationary points are
+        one array operation each.
+
+        Raises:
+            SchemaError: naming ``fields[m]`` (default ``hist[m]``) for the first invalid row.
+        """
+        H = np.asarray(hists, dtype=np.float64)
+        M = H.shape[0] if H.ndim == 2 else 0
+        names = list(fields) if fields is not None else [f"hist[{m}]" for m in range(M)]
+        if H.ndim != 2 or H.shape[1] != bins.count or len(names) != M:
+            raise field_error(SchemaError, "hists", f"(M, {bins.count}) values, one field each", H.shape)
+        finite = np.all(np.isfinite(H), axis=1)
+        total = np.where(finite, H.sum(axis=1), math.nan)
+        bad = ~(finite & np.all(H >= 0.0, axis=1) & (total > 0.0))
+        if np.any(bad):
+            m = int(np.argmax(bad))
+            raise field_error(
+                SchemaError, names[m], "finite, non-negative values, not all zero", H[m].tolist()
+            )
+        w = bins.width
+        density = H / (total[:, None] * w)
         log_p = np.log(np.maximum(density, floor / bins.span))
-        y = log_p if bins.circular else np.concatenate([log_p, log_p[::-1]])
-        coef = _periodic_coefficients(y, bins.width)
+        Y = log_p if bins.circular else np.concatenate([log_p, log_p[:, ::-1]], axis=1)
+        coef = _periodic_coefficients(Y, w)  # (M, K, 4)
         # Renormalise exp(spline) over the range with Simpson's rule on the LogDensity grid.
         idx, powers, simpson = _simpson_grid(bins)
-        integral = float(simpson @ np.exp(np.einsum("ij,ij->i", coef[idx], powers)))
-        coef[:, 3] -= math.log(integral)
-        coef.setflags(write=False)
-        if float(log_p.max() - log_p.min()) < FLAT_TOLERANCE:
-            peak = float(bins.centers[0])
-            value = float(_evaluate(coef, bins, np.array([peak]), 0)[0])
-            return cls(bins, coef, peak, value, peak, 0.0, True)
-        roots, second = _stationary_points(coef, bins)
+        integral = np.exp(np.einsum("mij,ij->mi", coef[:, idx], powers)) @ simpson
+        coef[:, :, 3] -= np.log(integral)[:, None]
+        flat = (log_p.max(axis=1) - log_p.min(axis=1)) < FLAT_TOLERANCE
+        # Candidates for the peak and the minimum: the stationary points, the bin centres and (for
+        # elevation) the ends. Unused root slots repeat the first centre, which is a candidate anyway.
+        roots, second, ok = _stationary_points(coef, bins)
+        x0 = float(bins.centers[0])
         ends = [] if bins.circular else [bins.lo_rad, bins.hi_rad]
-        xs = np.concatenate([roots, bins.centers, ends])
+        fixed = np.concatenate([bins.centers, ends])
+        xs = np.concatenate([np.where(ok, roots, x0), np.broadcast_to(fixed, (M, fixed.size))], axis=1)
         vals = _evaluate(coef, bins, xs, 0)
-        k = int(np.argmax(vals))
-        peak, peak_val = float(xs[k]), float(vals[k])
-        curv = max(0.0, -float(_evaluate(coef, bins, np.array([peak]), 2)[0]))
-        low = float(xs[int(np.argmin(vals))])
-        return cls(bins, coef, peak, peak_val, low, curv, False, roots[second < 0.0])
+        rows = np.arange(M)
+        k_peak, k_low = np.argmax(vals, axis=1), np.argmin(vals, axis=1)
+        peak, peak_val, low = xs[rows, k_peak], vals[rows, k_peak], xs[rows, k_low]
+        curv = np.maximum(0.0, -_evaluate(coef, bins, peak[:, None], 2)[:, 0])
+        flat_val = _evaluate(coef, bins, np.full((M, 1), x0), 0)[:, 0]
+        maxima = ok & (second < 0.0)
+        out = []
+        for m in range(M):
+            c = coef[m]
+            c.setflags(write=False)
+            if flat[m]:
+                out.append(cls(bins, c, x0, float(flat_val[m]), x0, 0.0, True))
+            else:
+                out.append(
+                    cls(
+                        bins,
+                        c,
+                        float(peak[m]),
+                        float(peak_val[m]),
+                        float(low[m]),
+                        float(curv[m]),
+                        False,
+                        roots[m][maxima[m]],
+                    )
+                )
+        return out
 
     # ---- public evaluation ---------------------------------------------------------------------
 
@@ -235,17 +286,18 @@ class AngleTerm:
 
 
 def _periodic_coefficients(y: np.ndarray, h: float) -> np.ndarray:
-    """(K, 4) coefficients of the periodic cubic spline through y at knots spaced h."""
-    M = (_second_derivative_operator(y.shape[0]) @ y) / (h * h)
-    y1, M1 = np.concatenate([y[1:], y[:1]]), np.concatenate([M[1:], M[:1]])
+    """(..., K, 4) coefficients of the periodic cubic splines through y (..., K) at knots spaced h."""
+    M = (y @ _second_derivative_operator(y.shape[-1]).T) / (h * h)
+    y1, M1 = np.roll(y, -1, axis=-1), np.roll(M, -1, axis=-1)
     a = (M1 - M) / (6.0 * h)
     c = (y1 - y) / h - h * (2.0 * M + M1) / 6.0
-    return np.stack([a, M / 2.0, c, y], axis=1)
+    return np.stack([a, M / 2.0, c, y], axis=-1)
 
 
 def _evaluate(coef: np.ndarray, bins: AngleBins, x: np.ndarray, order: int) -> np.ndarray:
+    """The spline (K, 4) at x (...), or M splines (M, K, 4) each at its row of x (M, P)."""
     i, t = _locate(bins, np.asarray(x, dtype=np.float64))
-    c = coef[i]
+    c = coef[i] if coef.ndim == 2 else coef[np.arange(coef.shape[0])[:, None], i]
     if order == 0:
         return ((c[..., 0] * t + c[..., 1]) * t + c[..., 2]) * t + c[..., 3]
     if order == 1:
@@ -253,28 +305,35 @@ def _evaluate(coef: np.ndarray, bins: AngleBins, x: np.ndarray, order: int) -> n
     return 6.0 * c[..., 0] * t + 2.0 * c[..., 1]
 
 
-def _stationary_points(coef: np.ndarray, bins: AngleBins) -> tuple[np.ndarray, np.ndarray]:
-    """All roots of the derivative inside the range (wrapped into it), with p'' there."""
+def _stationary_points(coef: np.ndarray, bins: AngleBins) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The roots of the derivatives of M splines (M, K, 4) inside the range (wrapped into it).
+
+    Returns:
+        (x, p'' there, ok), each (M, 2 K): two root slots per knot interval; ``ok`` marks the real
+        roots that lie in their interval and in the range (the other slots hold meaningless values).
+    """
     w = bins.width
-    K = coef.shape[0]
+    K = coef.shape[1]
     starts = float(bins.centers[0]) + np.arange(K) * w
-    qa, qb, qc = 3.0 * coef[:, 0], 2.0 * coef[:, 1], coef[:, 2]
+    qa, qb, qc = 3.0 * coef[..., 0], 2.0 * coef[..., 1], coef[..., 2]
     disc = qb * qb - 4.0 * qa * qc
     sq = np.sqrt(np.maximum(disc, 0.0))
     # Stable quadratic roots: q = -(qb + sign(qb) sq) / 2, t1 = q / qa, t2 = qc / q.
     q = -0.5 * (qb + np.where(qb >= 0.0, sq, -sq))
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.concatenate([q / qa, qc / q])
+        t = np.concatenate([q / qa, qc / q], axis=1)
     t = np.where(np.isfinite(t), t, np.inf)
-    ok = np.concatenate([disc >= 0.0, disc >= 0.0]) & (t >= 0.0) & (t <= w)
-    ii = np.concatenate([np.arange(K), np.arange(K)])[ok]
-    tt = t[ok]
-    xs = bins.lo_rad + (starts[ii] + tt - bins.lo_rad) % _period(bins)
-    second = 6.0 * coef[ii, 0] * tt + 2.0 * coef[ii, 1]
+    real = disc >= 0.0
+    ok = np.concatenate([real, real], axis=1) & (t >= 0.0) & (t <= w)
+    tt = np.where(ok, t, 0.0)
+    a2 = np.concatenate([coef[..., 0], coef[..., 0]], axis=1)
+    b2 = np.concatenate([coef[..., 1], coef[..., 1]], axis=1)
+    xs = bins.lo_rad + (np.concatenate([starts, starts]) + tt - bins.lo_rad) % _period(bins)
+    second = 6.0 * a2 * tt + 2.0 * b2
     if not bins.circular:
-        inside = xs <= bins.hi_rad + 1e-12
-        xs, second = np.minimum(xs[inside], bins.hi_rad), second[inside]
-    return xs, second
+        ok &= xs <= bins.hi_rad + 1e-12
+        xs = np.minimum(xs, bins.hi_rad)
+    return xs, second, ok
 
 
 class AngleTermStack:

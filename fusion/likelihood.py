@@ -167,6 +167,40 @@ def _bins_for(kind: str, count: int) -> AngleBins:
     return circular_bins(count)
 
 
+_ANGLE_HISTOGRAMS = (
+    ("elevation", "elevation_hist"),
+    ("azimuth", "azimuth_hist"),
+    ("inplane_x", "inplane_x_hist"),
+)
+
+
+def _angle_terms(detections: Sequence[DetectionInput]) -> dict[str, list[AngleTerm]]:
+    """Each detection's elevation, azimuth and in-plane-x terms, keyed by kind, in detection order.
+
+    Histograms that share bins are built in one :meth:`AngleTerm.from_histograms` call (normally
+    two calls a frame: the elevations, and the azimuths with the in-plane-x histograms).
+    """
+    groups: dict[tuple[str, int], list[tuple[str, int, np.ndarray, str]]] = {}
+    for kind, attr in _ANGLE_HISTOGRAMS:
+        for m, d in enumerate(detections):
+            h = np.asarray(getattr(d, attr), dtype=np.float64)
+            bins_key = ("elevation" if kind == "elevation" else "circular", h.shape[0])
+            groups.setdefault(bins_key, []).append((kind, m, h, f"{d.field}.{attr}"))
+    slots: dict[str, list[AngleTerm | None]] = {
+        kind: [None] * len(detections) for kind, _ in _ANGLE_HISTOGRAMS
+    }
+    for members in groups.values():
+        kind0, _, h0, _ = members[0]
+        built = AngleTerm.from_histograms(
+            np.stack([h for _, _, h, _ in members]),
+            _bins_for(kind0, h0.shape[0]),
+            fields=[f for _, _, _, f in members],
+        )
+        for (kind, m, _, _), term in zip(members, built, strict=True):
+            slots[kind][m] = term
+    return {kind: [t for t in terms if t is not None] for kind, terms in slots.items()}
+
+
 def robust_nll(s: np.ndarray, tau: np.ndarray | None) -> np.ndarray:
     """rho(s) = -log(exp(-s) + exp(-tau)) + log(1 + exp(-tau)); the identity when tau is None."""
     if tau is None:
@@ -278,17 +312,8 @@ class KOSLikelihood:
                 nw[m] = _whitening(d.north_cov_px2) * scales[2]
                 offset[m] += math.log(2.0 * math.pi) + 0.5 * math.log(np.linalg.det(d.north_cov_px2))
                 nll_out[m] += log_area[m]
-        terms = {}
-        for kind, attr in (
-            ("elevation", "elevation_hist"),
-            ("azimuth", "azimuth_hist"),
-            ("inplane_x", "inplane_x_hist"),
-        ):
-            built = []
-            for d in detections:
-                h = getattr(d, attr)
-                built.append(AngleTerm.from_histogram(h, _bins_for(kind, len(h)), field=f"{d.field}.{attr}"))
-            terms[kind] = built
+        terms = _angle_terms(detections)
+        for built in terms.values():
             offset += np.array([t.g_min for t in built])
         tau = None
         if outlier_prob:

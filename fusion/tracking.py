@@ -81,6 +81,9 @@ class TrackerConfig:
             (docs/tracking.md).
         relinearize_velocity_threshold: the same for velocities (rad/s, m/s): they move more per frame,
             and relinearising every constant-velocity factor at each update costs milliseconds.
+        relinearize_skip: iSAM2 looks for variables to relinearise every this many updates (GTSAM's
+            default is 10). 3 took the constant-velocity update from 5.8 to 4.4 ms with the same
+            median errors as 1 (``python -m benchmarks.bench_fusion --only relinearize``).
         switch_trigger_nats: excess robust NLL per detection at the prediction above which the frame's
             own multi-hypothesis MAP is computed.
         switch_margin_nats: how much better the corrected window must explain its evidence.
@@ -105,6 +108,7 @@ class TrackerConfig:
     drop_after_s: float | None = None
     relinearize_threshold: float = 0.02
     relinearize_velocity_threshold: float = 0.3
+    relinearize_skip: int = 3
     switch_trigger_nats: float = 12.0
     switch_margin_nats: float = 6.0
     reinit_after_frames: int = 3
@@ -122,10 +126,16 @@ class TrackerConfig:
             "reinit_after_s",
             "initial_velocity_rot_rad",  # velocity prior sigmas
             "initial_velocity_m",
+            "relinearize_threshold",
+            "relinearize_velocity_threshold",
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise field_error(KosnetError, f"tracker.{name}", "a finite number > 0", v)
+        for name in ("relinearize_skip", "reinit_after_frames"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise field_error(KosnetError, f"tracker.{name}", "an integer >= 1", v)
 
 
 @dataclass
@@ -182,7 +192,7 @@ class _Track:
         thresholds.insert(("x", np.full(6, self.cfg.relinearize_threshold)))
         thresholds.insert(("v", np.full(6, self.cfg.relinearize_velocity_threshold)))
         params.setRelinearizeThreshold(thresholds)
-        params.relinearizeSkip = 1
+        params.relinearizeSkip = self.cfg.relinearize_skip
         params.findUnusedFactorSlots = True
         return gtsam.IncrementalFixedLagSmoother(self.lag_s, params)
 

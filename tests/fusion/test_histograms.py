@@ -102,3 +102,28 @@ def test_flat_histogram_is_an_inactive_term():
 def test_invalid_histograms_raise_a_schema_error(hist, message):
     with pytest.raises(SchemaError, match=message):
         AngleTerm.from_histogram(hist, AZIMUTH_BINS, field="azimuth_hist")
+
+
+@pytest.mark.parametrize("bins", [AZIMUTH_BINS, ELEVATION_BINS], ids=["circular", "elevation"])
+def test_batched_build_equals_one_at_a_time(rng, bins):
+    hists = _histograms(bins, rng) + [np.ones(bins.count)]  # a flat one among them
+    batch = AngleTerm.from_histograms(np.stack(hists), bins)
+    for h, b in zip(hists, batch, strict=True):
+        one = AngleTerm.from_histogram(h, bins)
+        np.testing.assert_allclose(b.coef, one.coef, rtol=0, atol=1e-10)
+        for name in ("peak_rad", "peak_log_density", "low_rad", "curvature"):
+            assert getattr(b, name) == pytest.approx(getattr(one, name), abs=1e-10), name
+        assert b.flat == one.flat
+        # Where the density sits at its floor, the spline has near-double roots whose number and place
+        # follow the last bits of the coefficients; the modes (the best maxima) do not.
+        np.testing.assert_allclose(b.modes(4), one.modes(4), atol=1e-6)
+    assert batch[-1].flat and not any(t.flat for t in batch[:-1])
+
+
+def test_batched_build_names_the_bad_row():
+    hists = np.ones((3, 72))
+    hists[1, 4] = -1.0
+    with pytest.raises(SchemaError, match="views\\[1\\].azimuth_hist"):
+        AngleTerm.from_histograms(hists, AZIMUTH_BINS, fields=["a", "views[1].azimuth_hist", "c"])
+    with pytest.raises(SchemaError, match="hists"):
+        AngleTerm.from_histograms(np.ones((2, 71)), AZIMUTH_BINS)

@@ -192,6 +192,15 @@ def test_time_must_increase_and_views_are_validated(mug):
             Tracker(**bad)
     with pytest.raises(KosnetError, match="random_walk_m"):
         TrackerConfig(random_walk_m=-1.0)
+    for name, value in (
+        ("relinearize_skip", 0),
+        ("relinearize_skip", 2.5),
+        ("reinit_after_frames", True),
+        ("relinearize_threshold", 0.0),
+        ("relinearize_velocity_threshold", float("nan")),
+    ):
+        with pytest.raises(KosnetError, match=f"tracker.{name}"):
+            TrackerConfig(**{name: value})
 
 
 def test_gaussian_likelihood_tracks_too(mug):
