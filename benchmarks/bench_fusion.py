@@ -8,13 +8,14 @@ native ``PriorFactorPose3`` per view), and for a bare GTSAM solve of those nativ
 (graph, LM from the first prior, Marginals), all on the same synthetic scenes, interleaved so that
 load from other processes hits all three alike; the histogram solve's process CPU time is reported
 beside its wall time, since on a shared machine wall time includes other jobs' share of the cores.
-The tracking rows time ``Tracker.update`` over a
-two-camera sequence: the median per-frame cost, and the ratio of the median over the last 100 frames
-to that over frames 50-150 of 1000 (the growth).
+The tracking rows time ``Tracker.update`` over a two-camera sequence, both motion models in
+lockstep: the median per-frame cost, and the ratio of the median over the last 100 frames to that
+over frames 50-150 of 1000 (the growth).
 
 The relinearisation rows (``--only relinearize``) run the constant-velocity tracker over 300 frames
-with several iSAM2 relinearisation thresholds (pose / velocity) and report the median update time and
-the median rotation and translation errors against the simulated truth (docs/tracking.md).
+with several iSAM2 relinearisation settings (pose / velocity threshold, skip), in lockstep, and
+report the median update time and the median rotation and translation errors against the simulated
+truth (docs/tracking.md).
 
 The comparison rows (``--only comparison``) set the histogram likelihood beside the Gaussian priors on
 the same scenes: clean views, two hidden-handle views and one seeing view, all three hidden, and the
@@ -196,29 +197,37 @@ def _two_camera_sequence(n_frames: int) -> tuple[Any, list[tuple[float, Any]]]:
 
 
 def run_tracking(quick: bool = False) -> list[dict[str, Any]]:
-    """Tracker update cost over a long two-camera sequence, for both motion models."""
+    """Tracker update cost over a long two-camera sequence, for both motion models.
+
+    The two trackers run in lockstep (frame k of one, then frame k of the other), so that load from
+    other processes, which drifts over a run, hits both alike.
+    """
     from fusion import Tracker
 
     n_frames = 300 if quick else 1000
     _, frames = _two_camera_sequence(n_frames)
-    rows = []
-    for motion in ("random_walk", "constant_velocity"):
-        tracker = Tracker(motion=motion)
-        times, cpu = [], []
-        for t, views in frames:
+    motions = ("random_walk", "constant_velocity")
+    trackers = {m: Tracker(motion=m) for m in motions}
+    times: dict[str, list[float]] = {m: [] for m in motions}
+    cpu: dict[str, list[float]] = {m: [] for m in motions}
+    for t, views in frames:
+        for motion, tracker in trackers.items():
             t0, c0 = time.perf_counter(), time.process_time()
             tracker.update(t, views)
-            times.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
-        early = times[50:150]
-        late = times[-100:]
+            times[motion].append(time.perf_counter() - t0)
+            cpu[motion].append(time.process_time() - c0)
+    rows = []
+    for motion, tracker in trackers.items():
+        wall = times[motion]
+        early = wall[50:150]
+        late = wall[-100:]
         rows.append(
             {
                 "name": f"track_{motion}",
                 "frames": n_frames,
-                "median_update_ms": 1e3 * statistics.median(times[10:]),
-                "median_update_cpu_ms": 1e3 * statistics.median(cpu[10:]),
-                "p90_update_ms": 1e3 * float(np.percentile(times[10:], 90)),
+                "median_update_ms": 1e3 * statistics.median(wall[10:]),
+                "median_update_cpu_ms": 1e3 * statistics.median(cpu[motion][10:]),
+                "p90_update_ms": 1e3 * float(np.percentile(wall[10:], 90)),
                 "growth": statistics.median(late) / statistics.median(early),
                 "variables": tracker.graph_size()["variables"],
                 "factors": tracker.graph_size()["factors"],
@@ -233,42 +242,49 @@ RELINEARIZE_SETTINGS = ((0.01, 0.1, 1), (0.02, 0.3, 1), (0.03, 0.3, 1), (0.02, 0
 
 
 def run_relinearize(quick: bool = False) -> list[dict[str, Any]]:
-    """Constant-velocity tracking cost and accuracy for each of ``RELINEARIZE_SETTINGS``."""
+    """Constant-velocity tracking cost and accuracy for each of ``RELINEARIZE_SETTINGS``, the
+    trackers in lockstep (as in :func:`run_tracking`)."""
     from fusion import Tracker
     from fusion.tracking import TrackerConfig
     from kosnet.geometry.se3 import rotation_angle
 
     n_frames = 150 if quick else 300
     seq, frames = _two_camera_sequence(n_frames)
-    rows = []
-    for pose_thr, vel_thr, skip in RELINEARIZE_SETTINGS:
-        config = TrackerConfig(
-            relinearize_threshold=pose_thr, relinearize_velocity_threshold=vel_thr, relinearize_skip=skip
+    trackers = [
+        Tracker(
+            motion="constant_velocity",
+            config=TrackerConfig(
+                relinearize_threshold=pose_thr, relinearize_velocity_threshold=vel_thr, relinearize_skip=skip
+            ),
         )
-        tracker = Tracker(motion="constant_velocity", config=config)
-        cpu, rot, trans = [], [], []
-        for i, (t, views) in enumerate(frames):
+        for pose_thr, vel_thr, skip in RELINEARIZE_SETTINGS
+    ]
+    cpu: list[list[float]] = [[] for _ in trackers]
+    rot: list[list[float]] = [[] for _ in trackers]
+    trans: list[list[float]] = [[] for _ in trackers]
+    for i, (t, views) in enumerate(frames):
+        truth = seq.truth[i].get("mug")
+        for j, tracker in enumerate(trackers):
             c0 = time.process_time()
             est = tracker.update(t, views)
-            cpu.append(time.process_time() - c0)
-            truth = seq.truth[i].get("mug")
+            cpu[j].append(time.process_time() - c0)
             if truth is not None and "mug" in est:
                 T = np.asarray(est["mug"].world_from_object)
-                rot.append(float(np.degrees(rotation_angle(T[:3, :3], truth[:3, :3]))))
-                trans.append(1e3 * float(np.linalg.norm(T[:3, 3] - truth[:3, 3])))
-        rows.append(
-            {
-                "name": "track_relinearize",
-                "pose_threshold": pose_thr,
-                "velocity_threshold": vel_thr,
-                "skip": skip,
-                "frames": n_frames,
-                "median_update_cpu_ms": 1e3 * statistics.median(cpu[10:]),
-                "median_rotation_error_deg": statistics.median(rot),
-                "median_translation_error_mm": statistics.median(trans),
-            }
-        )
-    return rows
+                rot[j].append(float(np.degrees(rotation_angle(T[:3, :3], truth[:3, :3]))))
+                trans[j].append(1e3 * float(np.linalg.norm(T[:3, 3] - truth[:3, 3])))
+    return [
+        {
+            "name": "track_relinearize",
+            "pose_threshold": pose_thr,
+            "velocity_threshold": vel_thr,
+            "skip": skip,
+            "frames": n_frames,
+            "median_update_cpu_ms": 1e3 * statistics.median(cpu[j][10:]),
+            "median_rotation_error_deg": statistics.median(rot[j]),
+            "median_translation_error_mm": statistics.median(trans[j]),
+        }
+        for j, (pose_thr, vel_thr, skip) in enumerate(RELINEARIZE_SETTINGS)
+    ]
 
 
 def run(quick: bool = False) -> list[dict[str, Any]]:

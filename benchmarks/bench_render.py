@@ -2,9 +2,9 @@
 
 ``python -m benchmarks.bench_render [--quick] [--json]`` prints one row per resolution: images/s of
 ``Renderer.render`` (rgb + depth + instance read back), images/s of the bare loop (one RGBA8 target,
-a two-line shader, back faces culled, ``read_into`` a preallocated array), and their ratio. The two are
-timed interleaved, several rounds, keeping the medians (the ratio is the median of the per-round
-ratios), so that load from other processes hits both alike.
+a two-line shader, back faces culled, ``read_into`` a preallocated array), and their ratio. Single
+calls of the loops are timed in turn (render, per-pixel render, bare, render, ...) and the medians
+kept, so that load from other processes hits all of them alike.
 It also times ``Renderer.render_rgb_batch`` (12 poses of one object, float RGB), the finite-difference
 path, at ssaa 1, 2 and 4.
 
@@ -66,6 +66,24 @@ def _rate(step: Callable[[], None], seconds: float) -> float:
         dt = time.perf_counter() - t0
         if dt >= seconds:
             return n / dt
+
+
+def _interleaved(loops: dict[str, Callable[[], None]], seconds: float) -> dict[str, float]:
+    """Images/s of each loop from the median of single calls made in turn (a, b, c, a, b, c, ...).
+
+    Load from other processes drifts over seconds; calls microseconds apart see the same load, so
+    the ratio of two medians is far steadier than that of two back-to-back timed runs.
+    """
+    for step in loops.values():
+        step()
+    times: dict[str, list[float]] = {k: [] for k in loops}
+    t_end = time.perf_counter() + seconds
+    while time.perf_counter() < t_end or min(len(v) for v in times.values()) < 20:
+        for key, step in loops.items():
+            t0 = time.perf_counter()
+            step()
+            times[key].append(time.perf_counter() - t0)
+    return {k: 1.0 / statistics.median(v) for k, v in times.items()}
 
 
 def _bare_loop(ctx: Any, mesh: Any, camera: Any, pose: np.ndarray) -> Callable[[], None]:
@@ -141,14 +159,9 @@ def run(quick: bool = False) -> list[dict]:
             "pixel": lambda r=pixel: r.render(scene),
             "bare": _bare_loop(get_context(), mesh, camera, pose),
         }
-        # Interleaved rounds, median of each: load from other processes hits all loops alike.
-        rates: dict[str, list[float]] = {k: [] for k in loops}
-        for _ in range(rounds):
-            for key, step in loops.items():
-                rates[key].append(_rate(step, seconds))
-        med = {k: statistics.median(v) for k, v in rates.items()}
-        # The ratio of each round (its loops ran seconds apart), then the median over rounds.
-        ratio = statistics.median(a / b for a, b in zip(rates["auto"], rates["bare"], strict=True))
+        # Single calls in turn, median of each: load from other processes hits all loops alike.
+        med = _interleaved(loops, seconds * rounds * len(loops))
+        ratio = med["auto"] / med["bare"]
         rows.append(
             _row(
                 "render",
