@@ -8,8 +8,8 @@ native ``PriorFactorPose3`` per view), and for a bare GTSAM solve of those nativ
 (graph, LM from the first prior, Marginals), all on the same synthetic scenes, interleaved so that
 load from other processes hits all three alike; the histogram solve's process CPU time is reported
 beside its wall time, since on a shared machine wall time includes other jobs' share of the cores.
-The tracking rows time ``Tracker.update`` over a two-camera sequence, both motion models in
-lockstep: the median per-frame cost, and the ratio of the median over the last 100 frames to that
+The tracking rows time ``Tracker.update`` over a two-camera sequence, each motion model alone: the
+median per-frame cost, and the ratio of the median over the last 100 frames to that
 over frames 50-150 of 1000 (the growth).
 
 The relinearisation rows (``--only relinearize``) run the constant-velocity tracker over 300 frames
@@ -199,35 +199,31 @@ def _two_camera_sequence(n_frames: int) -> tuple[Any, list[tuple[float, Any]]]:
 def run_tracking(quick: bool = False) -> list[dict[str, Any]]:
     """Tracker update cost over a long two-camera sequence, for both motion models.
 
-    The two trackers run in lockstep (frame k of one, then frame k of the other), so that load from
-    other processes, which drifts over a run, hits both alike.
+    Each tracker runs alone over the whole sequence: the target is an absolute cost, and two
+    trackers in lockstep evict each other's data from the caches (20-40% slower per update).
     """
     from fusion import Tracker
 
     n_frames = 300 if quick else 1000
     _, frames = _two_camera_sequence(n_frames)
-    motions = ("random_walk", "constant_velocity")
-    trackers = {m: Tracker(motion=m) for m in motions}
-    times: dict[str, list[float]] = {m: [] for m in motions}
-    cpu: dict[str, list[float]] = {m: [] for m in motions}
-    for t, views in frames:
-        for motion, tracker in trackers.items():
+    rows = []
+    for motion in ("random_walk", "constant_velocity"):
+        tracker = Tracker(motion=motion)
+        times, cpu = [], []
+        for t, views in frames:
             t0, c0 = time.perf_counter(), time.process_time()
             tracker.update(t, views)
-            times[motion].append(time.perf_counter() - t0)
-            cpu[motion].append(time.process_time() - c0)
-    rows = []
-    for motion, tracker in trackers.items():
-        wall = times[motion]
-        early = wall[50:150]
-        late = wall[-100:]
+            times.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        early = times[50:150]
+        late = times[-100:]
         rows.append(
             {
                 "name": f"track_{motion}",
                 "frames": n_frames,
-                "median_update_ms": 1e3 * statistics.median(wall[10:]),
-                "median_update_cpu_ms": 1e3 * statistics.median(cpu[motion][10:]),
-                "p90_update_ms": 1e3 * float(np.percentile(wall[10:], 90)),
+                "median_update_ms": 1e3 * statistics.median(times[10:]),
+                "median_update_cpu_ms": 1e3 * statistics.median(cpu[10:]),
+                "p90_update_ms": 1e3 * float(np.percentile(times[10:], 90)),
                 "growth": statistics.median(late) / statistics.median(early),
                 "variables": tracker.graph_size()["variables"],
                 "factors": tracker.graph_size()["factors"],
@@ -243,7 +239,9 @@ RELINEARIZE_SETTINGS = ((0.01, 0.1, 1), (0.02, 0.3, 1), (0.03, 0.3, 1), (0.02, 0
 
 def run_relinearize(quick: bool = False) -> list[dict[str, Any]]:
     """Constant-velocity tracking cost and accuracy for each of ``RELINEARIZE_SETTINGS``, the
-    trackers in lockstep (as in :func:`run_tracking`)."""
+    trackers in lockstep (frame k of each in turn), so that drifting load hits all alike; each update
+    costs 20-40% more than alone (the trackers share the caches), so compare these rows with each
+    other, not with the ``track_*`` rows."""
     from fusion import Tracker
     from fusion.tracking import TrackerConfig
     from kosnet.geometry.se3 import rotation_angle

@@ -68,11 +68,14 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results, curves = {}, {"add": {}, "adi": {}}
-    from kosnet.decode import DecodeConfig
+    from dataclasses import replace
 
-    decode = DecodeConfig(use_north_arm=not args.no_north_arm, use_crossings=args.crossings)
     for weights in args.weights.split(","):
-        res = evaluate(Predictor(weights, decode=decode), dataset, max_images=args.max_images)
+        predictor = Predictor(weights)  # the decoder settings of its sidecar, then these flags
+        predictor.decode_config = replace(
+            predictor.decode_config, use_north_arm=not args.no_north_arm, use_crossings=args.crossings
+        )
+        res = evaluate(predictor, dataset, max_images=args.max_images)
         results[weights] = res.to_json()
         for name, r in res.objects.items():
             curves["add"][f"{name} ({weights})"] = r.add_m

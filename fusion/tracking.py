@@ -82,8 +82,9 @@ class TrackerConfig:
         relinearize_velocity_threshold: the same for velocities (rad/s, m/s): they move more per frame,
             and relinearising every constant-velocity factor at each update costs milliseconds.
         relinearize_skip: iSAM2 looks for variables to relinearise every this many updates (GTSAM's
-            default is 10). 3 took the constant-velocity update from 5.8 to 4.4 ms with the same
-            median errors as 1 (``python -m benchmarks.bench_fusion --only relinearize``).
+            default is 10). 3 took the constant-velocity update from 6.8 to 5.7 ms (five trackers in
+            lockstep) with the same median errors as 1 (``python -m benchmarks.bench_fusion --only
+            relinearize``; docs/tracking.md).
         switch_trigger_nats: excess robust NLL per detection at the prediction above which the frame's
             own multi-hypothesis MAP is computed.
         switch_margin_nats: how much better the corrected window must explain its evidence.

@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -126,6 +127,41 @@ class Prediction:
     pad: tuple[int, int]
 
 
+def _sidecar_decode_config(meta: dict, stride: int, path: Path) -> DecodeConfig:
+    """The default :class:`DecodeConfig` with the sidecar's ``decode`` settings applied.
+
+    Raises:
+        WeightsError: naming ``decode.<key>`` for an unknown setting or a value of the wrong type.
+    """
+    import dataclasses
+
+    settings = meta.get("decode") or {}
+    if not isinstance(settings, dict):
+        raise field_error(WeightsError, "decode", "an object of DecodeConfig settings", settings)
+    fields = {f.name: f for f in dataclasses.fields(DecodeConfig)}
+    clean: dict[str, Any] = {}
+    for key, value in settings.items():
+        if key not in fields or key == "stride":
+            raise field_error(
+                WeightsError, f"decode.{key}", f"one of {sorted(set(fields) - {'stride'})}", key
+            )
+        default = getattr(DecodeConfig(), key)
+        ok = (
+            isinstance(value, bool)
+            if isinstance(default, bool)
+            else (
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and value >= 0
+            )
+        )
+        if not ok:
+            raise field_error(WeightsError, f"decode.{key}", f"a value like {default!r} ({path})", value)
+        clean[key] = type(default)(value)
+    return DecodeConfig(stride=stride, **clean)
+
+
 class Predictor:
     """A loaded network ready to run on images.
 
@@ -135,7 +171,9 @@ class Predictor:
         precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; faster for large inputs and batches on CPUs
             with AMX/AVX-512, no faster for one 128x128 image). The model runs channels_last, which is
             about 6x faster than NCHW on these CPUs for batch 1 (``benchmarks/bench_model.py``).
-        decode: decoder thresholds.
+        decode: decoder thresholds. None: the defaults, updated with the sidecar's ``decode`` entry
+            when it has one (settings fitted to that network on validation data, such as the
+            ``hist_floor`` that calibrates its histograms; docs/results.md).
     """
 
     def __init__(
@@ -163,7 +201,9 @@ class Predictor:
         b = self.meta.get("bins") or {"elevation": 36, "azimuth": 72, "inplane_x": 72}
         self.bins = (int(b["elevation"]), int(b["azimuth"]), int(b["inplane_x"]))
         self.precision = precision
-        self.decode_config = decode or DecodeConfig(stride=int(getattr(self.model, "stride", 8)))
+        self.decode_config = decode or _sidecar_decode_config(
+            self.meta, int(getattr(self.model, "stride", 8)), self.path
+        )
         self._torch = torch
 
     def object_model(self, name: str) -> ObjectModel:

@@ -77,3 +77,53 @@ def test_decode_switches_reach_the_pose_in_the_original_camera():
         np.testing.assert_allclose(back.cam_from_object, det.cam_from_object, atol=1e-9)
         poses.append(back.cam_from_object)
     assert np.abs(poses[0] - poses[1]).max() > 0.05
+
+
+def _with_sidecar_decode(src, tmp_path, settings):
+    import json
+    import shutil
+
+    dst = tmp_path / "calibrated.safetensors"
+    shutil.copy(src, dst)
+    meta = json.loads(src.with_suffix(".json").read_text())
+    meta["decode"] = settings
+    dst.with_suffix(".json").write_text(json.dumps(meta))
+    return dst
+
+
+def test_sidecar_decode_settings_are_the_defaults_and_an_explicit_config_wins(random_weights, tmp_path):
+    from kosnet.decode.kos import DecodeConfig
+
+    path = _with_sidecar_decode(random_weights, tmp_path, {"hist_floor": 0.01, "use_north_arm": False})
+    config = Predictor(path).decode_config
+    assert config.hist_floor == 0.01 and config.use_north_arm is False
+    assert config.center_threshold == DecodeConfig().center_threshold  # the others stay defaults
+    assert Predictor(path, decode=DecodeConfig()).decode_config.hist_floor == DecodeConfig().hist_floor
+    assert Predictor(random_weights).decode_config == DecodeConfig()
+
+
+@pytest.mark.parametrize(
+    ("settings", "field"),
+    [
+        ({"no_such_setting": 1.0}, "decode.no_such_setting"),
+        ({"stride": 4}, "decode.stride"),
+        ({"hist_floor": "a lot"}, "decode.hist_floor"),
+        ({"hist_floor": -1.0}, "decode.hist_floor"),
+        ({"use_north_arm": 1}, "decode.use_north_arm"),
+        ([0.01], "decode"),
+    ],
+)
+def test_bad_sidecar_decode_settings_name_the_field(random_weights, tmp_path, settings, field):
+    path = _with_sidecar_decode(random_weights, tmp_path, settings)
+    with pytest.raises(WeightsError) as err:
+        Predictor(path)
+    assert err.value.field == field
+
+
+def test_shipped_kp7_network_carries_its_validation_fitted_histogram_floor():
+    import json
+
+    meta = json.loads(resolve_weights("kosnet-kp7-small").with_suffix(".json").read_text())
+    fit = meta["decode_fit"]["validation_azimuth_nll"]
+    best = min(fit, key=fit.get)
+    assert float(best) == meta["decode"]["hist_floor"] == Predictor("kosnet-kp7-small").decode_config.hist_floor
