@@ -126,4 +126,5 @@ def test_shipped_kp7_network_carries_its_validation_fitted_histogram_floor():
     meta = json.loads(resolve_weights("kosnet-kp7-small").with_suffix(".json").read_text())
     fit = meta["decode_fit"]["validation_azimuth_nll"]
     best = min(fit, key=fit.get)
-    assert float(best) == meta["decode"]["hist_floor"] == Predictor("kosnet-kp7-small").decode_config.hist_floor
+    floor = Predictor("kosnet-kp7-small").decode_config.hist_floor
+    assert float(best) == meta["decode"]["hist_floor"] == floor
