@@ -186,19 +186,16 @@ def _angle_terms(detections: Sequence[DetectionInput]) -> dict[str, list[AngleTe
             h = np.asarray(getattr(d, attr), dtype=np.float64)
             bins_key = ("elevation" if kind == "elevation" else "circular", h.shape[0])
             groups.setdefault(bins_key, []).append((kind, m, h, f"{d.field}.{attr}"))
-    slots: dict[str, list[AngleTerm | None]] = {
-        kind: [None] * len(detections) for kind, _ in _ANGLE_HISTOGRAMS
-    }
+    built: dict[tuple[str, int], AngleTerm] = {}
     for members in groups.values():
         kind0, _, h0, _ = members[0]
-        built = AngleTerm.from_histograms(
+        terms = AngleTerm.from_histograms(
             np.stack([h for _, _, h, _ in members]),
             _bins_for(kind0, h0.shape[0]),
             fields=[f for _, _, _, f in members],
         )
-        for (kind, m, _, _), term in zip(members, built, strict=True):
-            slots[kind][m] = term
-    return {kind: [t for t in terms if t is not None] for kind, terms in slots.items()}
+        built.update(((kind, m), term) for (kind, m, _, _), term in zip(members, terms, strict=True))
+    return {kind: [built[kind, m] for m in range(len(detections))] for kind, _ in _ANGLE_HISTOGRAMS}
 
 
 def robust_nll(s: np.ndarray, tau: np.ndarray | None) -> np.ndarray:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -133,29 +133,25 @@ def _sidecar_decode_config(meta: dict, stride: int, path: Path) -> DecodeConfig:
     Raises:
         WeightsError: naming ``decode.<key>`` for an unknown setting or a value of the wrong type.
     """
-    import dataclasses
-
     settings = meta.get("decode") or {}
     if not isinstance(settings, dict):
         raise field_error(WeightsError, "decode", "an object of DecodeConfig settings", settings)
-    fields = {f.name: f for f in dataclasses.fields(DecodeConfig)}
+    defaults = DecodeConfig()
+    names = sorted(f.name for f in fields(DecodeConfig) if f.name != "stride")
     clean: dict[str, Any] = {}
     for key, value in settings.items():
-        if key not in fields or key == "stride":
-            raise field_error(
-                WeightsError, f"decode.{key}", f"one of {sorted(set(fields) - {'stride'})}", key
-            )
-        default = getattr(DecodeConfig(), key)
-        ok = (
-            isinstance(value, bool)
-            if isinstance(default, bool)
-            else (
+        if key not in names:
+            raise field_error(WeightsError, f"decode.{key}", f"one of {names}", key)
+        default = getattr(defaults, key)
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        else:
+            ok = (
                 isinstance(value, (int, float))
                 and not isinstance(value, bool)
                 and math.isfinite(value)
                 and value >= 0
             )
-        )
         if not ok:
             raise field_error(WeightsError, f"decode.{key}", f"a value like {default!r} ({path})", value)
         clean[key] = type(default)(value)

@@ -147,21 +147,25 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _parse_blur_sigma(text: str | None) -> Any:
-    """The :class:`~kosnet.data.augment.AugmentConfig` for ``--blur-sigma LO,HI`` (the paper's
-    defaults when ``text`` is None)."""
+def _augment(args: argparse.Namespace) -> Any:
+    """The dataset's ``augment``: False (``--no-augment``), True (the paper's augmentations) or an
+    :class:`~kosnet.data.augment.AugmentConfig` with the ``--blur-sigma LO,HI`` range."""
+    if args.no_augment:
+        return False
+    if args.blur_sigma is None:
+        return True
     from kosnet.data.augment import AugmentConfig
 
-    if text is None:
-        return AugmentConfig()
     try:
-        lo, hi = (float(v) for v in text.split(","))
+        lo, hi = (float(v) for v in args.blur_sigma.split(","))
     except ValueError:
-        raise field_error(TrainConfigError, "blur_sigma", "LO,HI in pixels, e.g. 0.1,0.64", text) from None
+        raise field_error(
+            TrainConfigError, "blur_sigma", "LO,HI in pixels, e.g. 0.1,0.64", args.blur_sigma
+        ) from None
     try:
         return AugmentConfig(blur_sigma_range=(lo, hi))
     except KosnetError as err:
-        raise field_error(TrainConfigError, "blur_sigma", "0 < LO <= HI, finite", text) from err
+        raise field_error(TrainConfigError, "blur_sigma", "0 < LO <= HI, finite", args.blur_sigma) from err
 
 
 def _parse_loss_weights(items: list[str]) -> dict[str, float]:
@@ -264,7 +268,7 @@ def _run(args: argparse.Namespace) -> int:
         input_size=input_size,
         stride=8,
         uncertainty=args.uncertainty,
-        augment=False if args.no_augment else (args.blur_sigma is None or _parse_blur_sigma(args.blur_sigma)),
+        augment=_augment(args),
         seed=args.seed,
     )
     if objects is None:
