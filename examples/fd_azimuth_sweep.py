@@ -9,6 +9,13 @@ frames where no handle pixel is visible shaded.
 
     python examples/fd_azimuth_sweep.py --out docs/images/fd_azimuth_sweep.png
 
+With ``--weights A,B`` it also runs each network on every frame and plots the standard deviation of
+its azimuth histogram for the mug (the network half of Fig. 6: a network trained on FD labels should
+widen its histogram where the handle is hidden, one trained on spike labels should not):
+
+    python examples/fd_azimuth_sweep.py --weights runs/twin_fd.safetensors,runs/twin_spike.safetensors \
+        --out docs/images/fd_spike_networks_sweep.png
+
 Runs in well under a minute with the defaults (72 frames at 128 x 128, 12 renders each).
 """
 
@@ -20,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kosnet.geometry.kos import kos_from_pose
 from kosnet.objects import ObjectModel, load_object
 from kosnet.render import Renderer, Scene, SceneObject, procedural_background
 from kosnet.uncertainty import (
@@ -51,7 +59,8 @@ def sweep(
     renderer = Renderer(camera)
     azimuths = np.linspace(0.0, 2.0 * math.pi, frames, endpoint=False)
     out: dict[str, list] = {
-        k: [] for k in ("azimuth", "fd", "fd_elevation", "fd_inplane_x", "spike", "handle_px", "rgb")
+        k: []
+        for k in ("azimuth", "kos_azimuth", "fd", "fd_elevation", "fd_inplane_x", "spike", "handle_px", "rgb")
     }
     for az in azimuths:
         pose = orbit_pose(float(az), math.radians(elevation_deg), distance_m)
@@ -61,6 +70,7 @@ def sweep(
         parts = Scene([SceneObject(body, pose), SceneObject(handle, pose)], background=background)
         res = renderer.render(parts, ssaa=2)
         out["azimuth"].append(az)
+        out["kos_azimuth"].append(kos_from_pose(pose, camera, mug).azimuth)
         out["fd"].append(stds["azimuth"])
         out["fd_elevation"].append(stds["elevation"])
         out["fd_inplane_x"].append(stds["inplane_x"])
@@ -70,7 +80,45 @@ def sweep(
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def plot(data: dict[str, np.ndarray], out: Path, title: str) -> None:
+def network_spreads(
+    data: dict[str, np.ndarray], weights: list[str], size: int
+) -> dict[str, dict[str, np.ndarray]]:
+    """Run each network on the sweep's frames -> per network: ``std`` (radians) of the mug's azimuth
+    histogram and ``error`` (radians) of its mode (highest bin) against the true KOS azimuth, per
+    frame (NaN where the network finds no mug; the highest-scoring mug where it finds several)."""
+    from kosnet.decode.kos import histogram_mean_std
+    from kosnet.decode.predictor import Predictor
+
+    camera = reference_camera(size)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name in weights:
+        predictor = Predictor(name)
+        std, error = [], []
+        for rgb, truth in zip(data["rgb"], data["kos_azimuth"], strict=True):
+            mugs = [d for d in predictor.predict(rgb, camera).view.detections if d.object == "mug"]
+            if not mugs:
+                std.append(math.nan)
+                error.append(math.nan)
+                continue
+            best = max(mugs, key=lambda d: d.score)
+            hist = np.asarray(best.azimuth_hist)
+            std.append(histogram_mean_std(hist, True, 0.0, 2.0 * math.pi)[1])
+            mode = (int(np.argmax(hist)) + 0.5) * 2.0 * math.pi / hist.size
+            error.append(abs((mode - truth + math.pi) % (2.0 * math.pi) - math.pi))
+        out[name] = {"std": np.asarray(std), "error": np.asarray(error)}
+    return out
+
+
+def _label(weights: str) -> str:
+    return Path(weights).stem if weights.endswith(".safetensors") else weights
+
+
+def plot(
+    data: dict[str, np.ndarray],
+    out: Path,
+    title: str,
+    networks: dict[str, dict[str, np.ndarray]] | None = None,
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -109,6 +157,16 @@ def plot(data: dict[str, np.ndarray], out: Path, title: str) -> None:
         color="k",
         label=f"spike mode ({math.degrees(SPIKE_STD_RAD):.0f} deg)",
     )
+    for i, (name, net) in enumerate((networks or {}).items()):
+        ax.semilogy(
+            az,
+            np.degrees(net["std"]),
+            "s-",
+            ms=3,
+            lw=1.5,
+            color=f"C{i + 2}",
+            label=f"network: {_label(name)}",
+        )
     ax.axhline(math.degrees(CIRCULAR_STD_CAP_RAD), color="0.5", ls=":", lw=1, label="uniform cap (103.9 deg)")
     ax.set_xlim(0, 360)
     ax.set_xticks(range(0, 361, 45))
@@ -138,6 +196,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--seed", type=int, default=0, help="seed of the procedural background")
     parser.add_argument("--out", type=Path, default=Path("fd_azimuth_sweep.png"), help="output PNG")
+    parser.add_argument(
+        "--weights",
+        default=None,
+        help="comma-separated KOSNet weights (shipped names or .safetensors) to plot their azimuth spread",
+    )
     args = parser.parse_args(argv)
     if args.frames < 2:
         parser.error("--frames must be at least 2")
@@ -150,7 +213,9 @@ def main(argv: list[str] | None = None) -> int:
         f"built-in mug, {args.size}x{args.size} px, f = 1.2 w, {args.distance:g} m, "
         f"elevation {args.elevation_deg:g} deg, default FD settings"
     )
-    plot(data, args.out, title)
+    weights = [w for w in (args.weights or "").split(",") if w]
+    networks = network_spreads(data, weights, args.size) if weights else None
+    plot(data, args.out, title, networks)
     visible = ~(data["handle_px"] == 0)
     fd_deg = np.degrees(data["fd"])
     print(
@@ -158,7 +223,20 @@ def main(argv: list[str] | None = None) -> int:
         f"{np.median(fd_deg[~visible]) if (~visible).any() else float('nan'):.1f} deg with it hidden "
         f"({int((~visible).sum())} of {len(fd_deg)} frames)"
     )
+    for name, net in (networks or {}).items():
+        found = np.isfinite(net["std"])
+        std_deg, err_deg = np.degrees(net["std"]), np.degrees(net["error"])
+        print(
+            f"{_label(name)}: mug found in {int(found.sum())} of {len(found)} frames; "
+            f"azimuth std median {_median(std_deg[found & visible])} deg handle in view, "
+            f"{_median(std_deg[found & ~visible])} deg hidden; error median "
+            f"{_median(err_deg[found & visible])} / {_median(err_deg[found & ~visible])} deg"
+        )
     return 0
+
+
+def _median(values: np.ndarray) -> str:
+    return f"{np.median(values):.1f}" if values.size else "n/a"
 
 
 if __name__ == "__main__":

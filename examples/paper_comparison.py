@@ -86,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
     for weights, doc in results.items():
         for name, s in doc["objects"].items():
             print(
-                f"{weights:<14} {name:<8} AUC ADD {s['auc_add']:.3f}  AUC ADI {s['auc_adi']:.3f}  recall {s['recall']:.3f}  n {s['n']}"
+                f"{weights:<14} {name:<8} AUC ADD {s['auc_add']:.3f}  AUC ADI {s['auc_adi']:.3f}  "
+                f"recall {s['recall']:.3f}  n {s['n']}"
             )
         cal = doc["calibration"]
         if cal["n"]:

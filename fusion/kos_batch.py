@@ -270,4 +270,3 @@ def poses_from_kos_batch(
     T[:, :3, 3] = d[:, None] * r
     T[:, 3, 3] = 1.0
     return T
-

@@ -168,7 +168,9 @@ class RerunLogger:
         maps: dict[str, np.ndarray],
         image_size: tuple[int, int],
     ) -> None:
-        """Belief heatmaps over the image of camera ``name``: keys ``center`` (red), ``north`` (green), ``circle`` (yellow)."""
+        """Belief heatmaps over the image of camera ``name``.
+
+        Keys: ``center`` (red), ``north`` (green), ``circle`` (yellow)."""
         if self.rec is None:
             return
         import rerun as rr

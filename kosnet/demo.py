@@ -157,14 +157,16 @@ def format_table(summary: dict[str, Any]) -> str:
             lines.append(f"{label:<14} {'no detection':>32}")
             continue
         lines.append(
-            f"{label:<14} {100 * v['add_m']:>9.2f} {v['rotation_error_deg']:>10.2f} {100 * v['translation_error_m']:>11.2f}"
+            f"{label:<14} {100 * v['add_m']:>9.2f} {v['rotation_error_deg']:>10.2f} "
+            f"{100 * v['translation_error_m']:>11.2f}"
         )
     f = summary["fused"]
     if f.get("add_m") is None:
         lines.append(f"{'fused':<14} {'no estimate':>32}")
     else:
         lines.append(
-            f"{'fused':<14} {100 * f['add_m']:>9.2f} {f['rotation_error_deg']:>10.2f} {100 * f['translation_error_m']:>11.2f}"
+            f"{'fused':<14} {100 * f['add_m']:>9.2f} {f['rotation_error_deg']:>10.2f} "
+            f"{100 * f['translation_error_m']:>11.2f}"
         )
     per_view = [v["add_m"] for v in summary["views"] if v.get("add_m") is not None]
     if per_view and f.get("add_m") is not None:

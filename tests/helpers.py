@@ -65,7 +65,8 @@ def numerical_jacobian(fun, T: np.ndarray, eps: float = 1e-6, wrap_rows: tuple[i
     for j in range(6):
         e = np.zeros(6)
         e[j] = eps
-        d = np.asarray(fun(retract(T, e)), dtype=np.float64) - np.asarray(fun(retract(T, -e)), dtype=np.float64)
+        plus = np.asarray(fun(retract(T, e)), dtype=np.float64)
+        d = plus - np.asarray(fun(retract(T, -e)), dtype=np.float64)
         for r in wrap_rows:
             d[r] = (d[r] + math.pi) % (2 * math.pi) - math.pi
         J[:, j] = d / (2 * eps)

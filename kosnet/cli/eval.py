@@ -74,12 +74,14 @@ def run(args: argparse.Namespace) -> int:
     print(f"{'object':<10} {'metric':<6} {'AUC ADD':>8} {'AUC ADI':>8} {'recall':>7} {'n':>5}")
     for name, s in doc["objects"].items():
         print(
-            f"{name:<10} {s['metric']:<6} {s['auc_add']:>8.3f} {s['auc_adi']:>8.3f} {s['recall']:>7.3f} {s['n']:>5}"
+            f"{name:<10} {s['metric']:<6} {s['auc_add']:>8.3f} {s['auc_adi']:>8.3f} "
+            f"{s['recall']:>7.3f} {s['n']:>5}"
         )
     cal = doc["calibration"]
     if cal["n"]:
         print(
-            f"azimuth calibration: coverage_90 = {cal['coverage_90']:.3f}, nll = {cal['nll']:.3f} (n = {cal['n']})"
+            f"azimuth calibration: coverage_90 = {cal['coverage_90']:.3f}, "
+            f"nll = {cal['nll']:.3f} (n = {cal['n']})"
         )
     from kosnet.decode.evaluation import BUDGET_KEYS
 

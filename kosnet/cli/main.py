@@ -45,7 +45,9 @@ def _load(name: str):  # noqa: ANN202
         return importlib.import_module(module_name)
     except ModuleNotFoundError as err:
         if err.name and err.name.startswith("kosnet"):
-            raise KosnetError(f"the '{name}' command is not available in this build ({err.name} is missing)") from None
+            raise KosnetError(
+                f"the '{name}' command is not available in this build ({err.name} is missing)"
+            ) from None
         raise
 
 

@@ -25,7 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--fd-covariance",
         action="store_true",
-        help="replace the belief-spread pose covariance with the finite-difference one rendered at the estimate",
+        help=(
+            "replace the belief-spread pose covariance with the finite-difference one rendered at "
+            "the estimate"
+        ),
     )
     p.add_argument("--overlay", metavar="OUT.png", help="write the belief maps over the image (paper Fig. 5)")
     p.add_argument("--out", metavar="OUT.json", help="write the document here (atomically) instead of stdout")

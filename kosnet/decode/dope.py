@@ -57,7 +57,10 @@ def decode_dope(
         assigned: list[dict[int, tuple[float, np.ndarray]]] = [{} for _ in centroids]
         for k in range(8):
             # Corners are weaker and more ambiguous than centroids (DOPE itself thresholds them low).
-            for pk in find_peaks(beliefs[k], threshold=corner_threshold, max_peaks=4 * max_detections, nms_cells=1):
+            peaks = find_peaks(
+                beliefs[k], threshold=corner_threshold, max_peaks=4 * max_detections, nms_cells=1
+            )
+            for pk in peaks:
                 v = sample_bilinear(aff[2 * k : 2 * k + 2], pk.x, pk.y)
                 to_c = cxy - [pk.x, pk.y]
                 dist = np.linalg.norm(to_c, axis=1)

@@ -38,7 +38,13 @@ BUDGET_KEYS = (
 
 @dataclass
 class ObjectResult:
-    """Per-object errors (metres, inf = missed) and calibration samples."""
+    """Per-object errors (metres, inf = missed) and calibration samples.
+
+    The calibration samples (objects without continuous symmetry, matched instances) are parallel
+    lists: the detection's azimuth histogram, the true azimuth (radians) and the ground truth's
+    finite-difference azimuth std (radians; NaN for spike-mode or unlabelled data), which says how
+    ambiguous that view was (large when the mug's handle is hidden).
+    """
 
     name: str
     symmetric: bool
@@ -48,6 +54,7 @@ class ObjectResult:
     detected: int = 0
     azimuth_hists: list[np.ndarray] = field(default_factory=list)
     azimuth_true: list[float] = field(default_factory=list)
+    azimuth_label_std: list[float] = field(default_factory=list)
     budget: dict[str, list[float]] = field(default_factory=dict)
 
     def add_budget(self, errors: dict[str, float]) -> None:
@@ -232,6 +239,8 @@ def evaluate(
                 if not obj.symmetry.is_continuous_z:
                     res.azimuth_hists.append(np.asarray(det.azimuth_hist, dtype=np.float64))
                     res.azimuth_true.append(float(kos.azimuth))
+                    fd = inst.angle_stds if inst.uncertainty == "fd" else None
+                    res.azimuth_label_std.append(float(fd["azimuth"]) if fd else math.nan)
     return EvalResult(results, count, predictor.weights_name)
 
 

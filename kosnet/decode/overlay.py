@@ -45,7 +45,8 @@ def belief_overlay(
 ) -> np.ndarray:
     """(H, W, 3) uint8: the image with the centre (red), north (green) and circle (yellow) beliefs blended in.
 
-    ``maps`` are the network-input maps of one image; ``pred`` the :class:`~kosnet.decode.predictor.Prediction`
+    ``maps`` are the network-input maps of one image; ``pred`` the
+    :class:`~kosnet.decode.predictor.Prediction`
     that maps them back (scale and padding).
     """
     import cv2

@@ -55,7 +55,8 @@ def resolve_weights(name_or_path: str | Path) -> Path:
         path = path / "model.safetensors"
     if not path.is_file():
         raise WeightsError(
-            f"weights: {key!r} is neither a shipped name ({', '.join(SHIPPED_WEIGHTS)}) nor a .safetensors file",
+            f"weights: {key!r} is neither a shipped name ({', '.join(SHIPPED_WEIGHTS)}) "
+            "nor a .safetensors file",
             field="weights",
         )
     return path

@@ -102,7 +102,7 @@ class AngleBins:
             diff = (diff + self.span / 2.0) % self.span - self.span / 2.0
         return diff
 
-    def with_count(self, count: int) -> "AngleBins":
+    def with_count(self, count: int) -> AngleBins:
         """The same range with another bin count."""
         return AngleBins(count, self.lo_rad, self.hi_rad, self.circular)
 
@@ -245,7 +245,8 @@ class LogDensity:
     def modes(self, max_modes: int = 4, min_separation_rad: float | None = None) -> list[float]:
         """Local maxima of the interpolant, best first (for multi-hypothesis initialisation)."""
         b = self.bins
-        xs = np.asarray([c for c in self._deriv.roots(extrapolate=False) if math.isfinite(c)], dtype=np.float64)
+        roots = self._deriv.roots(extrapolate=False)
+        xs = np.asarray([c for c in roots if math.isfinite(c)], dtype=np.float64)
         if xs.size:
             second = self._spline.derivative(2)(xs)
             xs = xs[second < 0.0]

@@ -76,9 +76,7 @@ class CameraIntrinsics:
     @property
     def K(self) -> np.ndarray:  # noqa: N802 - K is the standard name
         """The 3x3 float64 calibration matrix."""
-        return np.array(
-            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
-        )
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
     @property
     def focal_px(self) -> float:
@@ -91,7 +89,7 @@ class CameraIntrinsics:
         return (self.width, self.height)
 
     @classmethod
-    def from_K(cls, K: np.ndarray, width: int, height: int) -> "CameraIntrinsics":  # noqa: N802
+    def from_K(cls, K: np.ndarray, width: int, height: int) -> CameraIntrinsics:  # noqa: N802
         """Build from a 3x3 matrix (skew must be zero)."""
         K = np.asarray(K, dtype=np.float64)
         if K.shape != (3, 3):
@@ -116,7 +114,7 @@ class CameraIntrinsics:
         }
 
     @classmethod
-    def from_json(cls, doc: Any, field: str = "camera") -> "CameraIntrinsics":
+    def from_json(cls, doc: Any, field: str = "camera") -> CameraIntrinsics:
         """Parse a ``camera`` object (``{"fx", "fy", "cx", "cy", "width", "height"}``)."""
         if not isinstance(doc, dict):
             raise field_error(CameraError, field, "an object with fx, fy, cx, cy, width, height", doc)
@@ -130,7 +128,7 @@ class CameraIntrinsics:
             name = (err.field or "camera").replace("camera", field, 1)
             raise CameraError(str(err).replace(err.field or "camera", name, 1), field=name) from None
 
-    def scaled(self, scale_x: float, scale_y: float | None = None) -> "CameraIntrinsics":
+    def scaled(self, scale_x: float, scale_y: float | None = None) -> CameraIntrinsics:
         """Intrinsics of the image resized by (scale_x, scale_y).
 
         With pixel centres at integers, a pixel u maps to (u + 0.5) * s - 0.5, so the principal point
@@ -148,11 +146,11 @@ class CameraIntrinsics:
             max(1, round(self.height * sy)),
         )
 
-    def cropped(self, x0: int, y0: int, width: int, height: int) -> "CameraIntrinsics":
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> CameraIntrinsics:
         """Intrinsics of the crop whose top-left pixel is (x0, y0) in this image."""
         return CameraIntrinsics(self.fx, self.fy, self.cx - x0, self.cy - y0, width, height)
 
-    def letterboxed(self, width: int, height: int) -> tuple["CameraIntrinsics", float, tuple[int, int]]:
+    def letterboxed(self, width: int, height: int) -> tuple[CameraIntrinsics, float, tuple[int, int]]:
         """Fit the image into (width, height) keeping its aspect ratio, padding the rest.
 
         Returns:

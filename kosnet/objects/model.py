@@ -93,10 +93,15 @@ class ObjectModel:
         return pts[:count].copy()
 
     def cuboid_corners(self) -> np.ndarray:
-        """(8, 3) corners of the bounding box; corner i has x = max if i & 4, y = max if i & 2, z = max if i & 1."""
+        """(8, 3) corners of the bounding box.
+
+        Corner i has x = max if i & 4, y = max if i & 2, z = max if i & 1."""
         lo, hi = self.bbox
         return np.array(
-            [[hi[0] if i & 4 else lo[0], hi[1] if i & 2 else lo[1], hi[2] if i & 1 else lo[2]] for i in range(8)]
+            [
+                [hi[0] if i & 4 else lo[0], hi[1] if i & 2 else lo[1], hi[2] if i & 1 else lo[2]]
+                for i in range(8)
+            ]
         )
 
     def points(self, count: int = 1000, seed: int = 0) -> np.ndarray:
@@ -104,11 +109,14 @@ class ObjectModel:
         pts, _ = trimesh.sample.sample_surface(self.mesh, count, seed=seed)
         return np.asarray(pts, dtype=np.float64)
 
-    def scaled_to(self, factor: float) -> "ObjectModel":
+    def scaled_to(self, factor: float) -> ObjectModel:
         """A copy scaled by ``factor`` about O (symmetry offsets scale too)."""
         mesh = self.mesh.copy()
         mesh.apply_scale(factor)
-        axes = tuple({"axis": a["axis"], "offset": np.asarray(a["offset"]) * factor} for a in self.symmetry.continuous_axes)
+        axes = tuple(
+            {"axis": a["axis"], "offset": np.asarray(a["offset"]) * factor}
+            for a in self.symmetry.continuous_axes
+        )
         disc = []
         for T in self.symmetry.discrete:
             M = np.array(T, dtype=np.float64)
@@ -207,7 +215,8 @@ def load_object(
     path = Path(key)
     if not path.suffix:
         raise ObjectError(
-            f"object: unknown built-in {key!r}; built-ins are {', '.join(BUILTIN_OBJECTS)} (or give a mesh file)",
+            f"object: unknown built-in {key!r}; built-ins are {', '.join(BUILTIN_OBJECTS)} "
+            "(or give a mesh file)",
             field="object",
         )
     if not path.is_file():

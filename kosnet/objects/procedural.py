@@ -62,7 +62,15 @@ def mug_mesh(sections: int = 48) -> trimesh.Trimesh:
     r_out, r_in, h, base = 0.040, 0.036, 0.095, 0.006
     z0, z1 = -h / 2.0, h / 2.0
     body = _revolve(
-        [(0.0, z0), (r_out - 0.004, z0), (r_out, z0 + 0.004), (r_out, z1), (r_in, z1), (r_in, z0 + base), (0.0, z0 + base)],
+        [
+            (0.0, z0),
+            (r_out - 0.004, z0),
+            (r_out, z0 + 0.004),
+            (r_out, z1),
+            (r_in, z1),
+            (r_in, z0 + base),
+            (0.0, z0 + base),
+        ],
         sections,
     )
     # Handle: half a ring in the y-z plane, ends buried in the wall.

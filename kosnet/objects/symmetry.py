@@ -77,7 +77,7 @@ class Symmetry:
         return doc
 
     @classmethod
-    def from_bop(cls, info: dict[str, Any], field_name: str = "models_info") -> "Symmetry":
+    def from_bop(cls, info: dict[str, Any], field_name: str = "models_info") -> Symmetry:
         """Parse BOP models_info symmetry entries (millimetres) into metres."""
         axes = []
         for i, ax in enumerate(info.get("symmetries_continuous", []) or []):

@@ -36,7 +36,7 @@ def oracle_maps(objects_and_poses, keypoints=2, stds=None):
         by_object.setdefault(obj.name, (obj, []))[1].append(
             InstanceTarget.from_pose(T, CAM, obj, keypoint_count=keypoints, stds=s)
         )
-    for obj, inst in by_object.values():
+    for _obj, inst in by_object.values():
         for k, v in kosnet_targets(inst, OUT_HW, keypoints).items():
             maps.setdefault(k, []).append(v)
     return {k: np.concatenate(v) for k, v in maps.items()}, [o for o, _ in by_object.values()]

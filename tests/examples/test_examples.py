@@ -13,6 +13,7 @@ that the real decoder finds peaks (meaningless ones) in every image.
 
 import importlib.util
 import json
+import math
 import sys
 import tempfile
 from pathlib import Path
@@ -360,3 +361,120 @@ def test_keypoint_report_refuses_dope(capsys, dope_weights):
     with pytest.raises(SystemExit) as err:
         example.main(["--weights", str(dope_weights)])
     assert err.value.code == 2 and "DOPE" in capsys.readouterr().err
+
+
+# ---- examples/azimuth_calibration.py and fd_azimuth_sweep.py --weights -----------------------------
+
+
+@pytest.fixture(scope="module")
+def fd_dataset(tmp_path_factory):
+    """Two images of the mug (and plate) with finite-difference labels, like the held-out set."""
+    from kosnet.data import RenderConfig, render_dataset
+
+    out = tmp_path_factory.mktemp("data") / "fd"
+    render_dataset(
+        RenderConfig(out=out, objects=("mug", "plate"), scenes=1, images_per_scene=2, split="test", seed=777),
+        progress=False,
+    )
+    return out
+
+
+def _vm_histograms(rng, n_bins, count, spread_rad):
+    """Wrapped-normal histograms with modes at random angles (spread_rad std each)."""
+    modes = rng.uniform(0, 2 * np.pi, count)
+    centers = (np.arange(n_bins) + 0.5) * 2 * np.pi / n_bins
+    d = (centers[None, :] - modes[:, None] + np.pi) % (2 * np.pi) - np.pi
+    return np.exp(-0.5 * (d / spread_rad) ** 2), modes
+
+
+def test_calibration_groups_tells_calibrated_from_overconfident_histograms():
+    example = load_example("azimuth_calibration")
+    rng = np.random.default_rng(0)
+    H, modes = _vm_histograms(rng, 72, 4000, np.radians(15.0))
+    # Truths drawn from the histograms' own spread on "clear" views, from 4x that on "ambiguous" ones.
+    label = np.where(np.arange(4000) % 2 == 0, np.radians(3.0), np.radians(40.0))
+    spread = np.where(label < np.radians(10.0), np.radians(15.0), np.radians(60.0))
+    truth = np.mod(modes + rng.normal(0.0, 1.0, 4000) * spread, 2 * np.pi)
+    label[::7] = np.nan  # unlabelled samples count in "all" only
+    g = example.calibration_groups(H, truth, label, np.radians(10.0))
+    assert g["all"]["n"] == 4000 and g["clear"]["n"] + g["ambiguous"]["n"] == 4000 - len(label[::7])
+    clear, amb = g["clear"]["coverage"], g["ambiguous"]["coverage"]
+    # Credible sets are whole 5-degree bins holding at least the level's mass, so a calibrated
+    # histogram covers a little more than the level (0.59 at 0.5 for a 15-degree spread).
+    assert 0.88 <= clear["0.9"] <= 0.95 and 0.48 <= clear["0.5"] <= 0.63
+    assert amb["0.9"] < 0.55 and amb["0.5"] < 0.25  # overconfident: far below the diagonal
+    assert g["ambiguous"]["nll"] > g["clear"]["nll"] + 1.0
+    assert g["clear"]["median_std_deg"] == pytest.approx(15.0, abs=1.0)
+    assert g["clear"]["median_error_deg"] == pytest.approx(15.0 * 0.674, abs=2.0)  # median |N(0, 15)|
+    values = [clear[str(lv)] for lv in example.LEVELS]
+    assert values == sorted(values)
+
+
+def test_azimuth_calibration_example_on_the_shipped_network(tmp_path, capsys, fd_dataset):
+    example = load_example("azimuth_calibration")
+    out = tmp_path / "cal"
+    assert example.main([str(fd_dataset), "--weights", "kosnet-kp7-small", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "kosnet-kp7-small all" in printed and "coverage_90" in printed
+    doc = json.loads((out / "azimuth_calibration.json").read_text())["kosnet-kp7-small"]
+    assert doc["hist_floor"] == pytest.approx(0.01)  # the sidecar's decoder setting
+    groups = doc["groups"]
+    assert groups["all"]["n"] >= 1, "the shipped KP7 network should find the mug in these images"
+    assert groups["clear"]["n"] + groups["ambiguous"]["n"] == groups["all"]["n"]  # all FD-labelled
+    cov = groups["all"]["coverage"]
+    assert all(0.0 <= v <= 1.0 for v in cov.values())
+    assert [cov[str(lv)] for lv in example.LEVELS] == sorted(cov[str(lv)] for lv in example.LEVELS)
+    assert (out / "azimuth_calibration.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The raw histograms (the decoder's default floor) are sharper than the floored ones.
+    assert (
+        example.main(
+            [str(fd_dataset), "--weights", "kosnet-kp7-small", "--out", str(out), "--hist-floor", "1e-6"]
+        )
+        == 0
+    )
+    raw = json.loads((out / "azimuth_calibration.json").read_text())["kosnet-kp7-small"]["groups"]["all"]
+    assert raw["median_std_deg"] < groups["all"]["median_std_deg"]
+
+
+def test_azimuth_calibration_example_refuses_dope_and_bad_flags(tmp_path, capsys, fd_dataset, dope_weights):
+    example = load_example("azimuth_calibration")
+    with pytest.raises(SystemExit) as err:
+        example.main([str(fd_dataset), "--weights", str(dope_weights), "--out", str(tmp_path)])
+    assert err.value.code == 2 and "DOPE" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as err:
+        example.main([str(fd_dataset), "--weights", "kosnet-small", "--ambiguous-deg", "0"])
+    assert err.value.code == 2 and "--ambiguous-deg" in capsys.readouterr().err
+
+
+def test_evaluation_keeps_the_label_spread_of_each_calibration_sample(fd_dataset, tiny_dataset):
+    from kosnet.data.bop import BopDataset
+    from kosnet.decode.evaluation import evaluate
+    from kosnet.decode.predictor import Predictor
+
+    predictor = Predictor("kosnet-kp7-small")
+    dataset = BopDataset(fd_dataset)
+    mug = evaluate(predictor, dataset).objects["mug"]
+    assert len(mug.azimuth_label_std) == len(mug.azimuth_hists) == len(mug.azimuth_true) >= 1
+    labelled = sorted(
+        inst.angle_stds["azimuth"] for rec in dataset for inst in rec.instances if inst.name == "mug"
+    )
+    for value in mug.azimuth_label_std:
+        assert min(abs(value - v) for v in labelled) < 1e-12  # one of the mugs' own FD labels
+    spike = evaluate(predictor, BopDataset(tiny_dataset)).objects.get("mug")
+    if spike is not None:  # spike-mode labels carry no FD spread
+        assert all(math.isnan(v) for v in spike.azimuth_label_std)
+
+
+def test_fd_azimuth_sweep_with_networks(tmp_path, capsys):
+    example = load_example("fd_azimuth_sweep")
+    data = example.sweep(6, 20.0, 0.5, 128, (0.45, 0.5, 0.55))
+    nets = example.network_spreads(data, ["kosnet-kp7-small"], 128)
+    net = nets["kosnet-kp7-small"]
+    assert net["std"].shape == net["error"].shape == (6,)
+    found = np.isfinite(net["std"])
+    assert found.sum() >= 4, "the shipped KP7 network should find the mug on a grey background"
+    assert np.all(net["std"][found] > 0) and np.all(net["error"][found] <= np.pi + 1e-9)
+    out = tmp_path / "sweep.png"
+    assert example.main(["--frames", "4", "--weights", "kosnet-kp7-small", "--out", str(out)]) == 0
+    assert "kosnet-kp7-small: mug found in" in capsys.readouterr().out
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -15,7 +15,8 @@ def test_recording_holds_cameras_images_overlays_ellipsoids_histograms_and_mesh(
     rr.set_strict_mode(True)
     path = tmp_path / "scene.rrd"
     cam = default_camera(160, 120, 150.0)
-    log = RerunLogger(open_recording("test", save=path, blueprint=default_blueprint(["cam0"], ["azimuth"])), save=path)
+    blueprint = default_blueprint(["cam0"], ["azimuth"])
+    log = RerunLogger(open_recording("test", save=path, blueprint=blueprint), save=path)
     log.world_axes()
     world_from_cam = np.eye(4)
     world_from_cam[:3, 3] = [0.1, 0.2, -0.5]
