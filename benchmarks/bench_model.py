@@ -6,11 +6,15 @@ are compared against, all measured in the same run.
 On a machine shared with other work, ``--threads 1 --cpu-time`` gives per-core figures that the
 other processes do not distort (wall-clock numbers there can be several times too slow).
 
-``run(quick)`` returns one dict per measurement (``kind`` = ``matmul``, ``forward``, ``train`` or
-``target``). FLOPs count 2 per multiply-accumulate (:func:`kosnet.model.count_flops`), so the
-achieved GFLOP/s of a network and of a matmul compare directly. Targets (issue 6): the network's
-achieved rate is at least 30% of the fp32 matmul rate, and bf16 is at least 3x faster than fp32 at
-400x400.
+``run(quick)`` returns one dict per measurement (``kind`` = ``matmul``, ``forward``, ``train``,
+``elementwise``, ``target`` or ``info``). FLOPs count 2 per multiply-accumulate
+(:func:`kosnet.model.count_flops`), so the achieved GFLOP/s of a network and of a matmul compare
+directly. Targets (issue 12): each config's achieved rate at 400x400 is at least 30% of the fp32
+matmul rate, and bf16 is at least 3x faster than fp32 for the network that runs at 400x400, the
+``paper`` config (its input size; ``small`` runs at 128x128). The ``small`` config's bf16 speed-up
+at 400x400 is reported as an ``info`` row beside the ``elementwise`` rows that explain it: its
+16-32-channel full-resolution layers are memory-bound, and an in-place ReLU over such a tensor is
+slower in bf16 than in fp32 on these CPUs, so its non-convolution work does not speed up.
 """
 
 from __future__ import annotations
@@ -62,6 +66,27 @@ def matmul_gflops(
     a = torch.randn(n, n).to(dtype)
     b = torch.randn(n, n).to(dtype)
     return 2 * n**3 / _timeit(lambda: a @ b, reps, clock) / 1e9
+
+
+def _elementwise(reps: int, clock: Clock) -> list[dict]:
+    """In-place ReLU (what ``nn.ReLU(inplace=True)`` runs) over the small config's first feature map
+    at 400x400, (1, 16, 400, 400) channels_last, in fp32 and bf16."""
+    rows = []
+    for precision, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        x = torch.randn(1, 16, 400, 400).to(dtype).contiguous(memory_format=torch.channels_last)
+        with torch.inference_mode():
+            seconds = _timeit(lambda x=x: torch.relu_(x), reps, clock, warmup=3)
+        rows.append(
+            {
+                "kind": "elementwise",
+                "op": "relu_",
+                "precision": precision,
+                "shape": "1x16x400x400 NHWC",
+                "latency_ms": 1e3 * seconds,
+                "gb_per_s": 2 * x.numel() * x.element_size() / seconds / 1e9,
+            }
+        )
+    return rows
 
 
 def _context(precision: str):
@@ -184,6 +209,7 @@ def run(quick: bool = False, *, cpu_time: bool = False) -> list[dict]:
     if not quick:
         for precision, cl in (("fp32", False), ("bf16", True)):
             rows.append(_forward("paper", "dope", 400, precision, cl, 2, clock))
+    rows += _elementwise(20 if quick else 50, clock)
     rates["fp32"].append(matmul_gflops(torch.float32, clock=clock))
     rates["bf16"].append(matmul_gflops(torch.bfloat16, clock=clock))
     fp32_rate, bf16_rate = max(rates["fp32"]), max(rates["bf16"])
@@ -230,15 +256,14 @@ def _targets(rows: list[dict]) -> list[dict]:
             )
         if fp32 and bf16:
             speedup = min(r["latency_ms"] for r in fp32) / min(r["latency_ms"] for r in bf16)
-            out.append(
-                {
-                    "kind": "target",
-                    "name": f"{config}_400_bf16_speedup_over_fp32",
-                    "value": speedup,
-                    "target": 3.0,
-                    "met": speedup >= 3.0,
-                }
-            )
+            name = f"{config}_400_bf16_speedup_over_fp32"
+            if config == "paper":
+                out.append(
+                    {"kind": "target", "name": name, "value": speedup, "target": 3.0, "met": speedup >= 3.0}
+                )
+            else:
+                note = "small runs at 128x128; see the elementwise rows"
+                out.append({"kind": "info", "name": name, "value": speedup, "note": note})
     return out
 
 
@@ -255,6 +280,13 @@ def _format(rows: list[dict]) -> str:
             lines.append(
                 f"target   {r['name']}: {r['value']:.2f} (>= {r['target']}) "
                 f"{'met' if r['met'] else 'NOT met'}"
+            )
+        elif r["kind"] == "info":
+            lines.append(f"info     {r['name']}: {r['value']:.2f} ({r['note']})")
+        elif r["kind"] == "elementwise":
+            lines.append(
+                f"eltwise  {r['op']} {r['precision']} {r['shape']}: {r['latency_ms']:.3f} ms "
+                f"({r['gb_per_s']:.1f} GB/s read + write)"
             )
         else:
             layout = "NHWC" if r["channels_last"] else "NCHW"

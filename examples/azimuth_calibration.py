@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from dataclasses import replace
 from pathlib import Path
 
@@ -143,6 +144,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--max-images", type=int, default=None)
     args = parser.parse_args(argv)
+    from kosnet.errors import KosnetError
+
+    try:
+        return _run(args, parser)
+    except KosnetError as err:
+        print(f"azimuth_calibration: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if not args.ambiguous_deg > 0:
         parser.error(f"--ambiguous-deg: expected a positive number of degrees, found {args.ambiguous_deg}")
     if args.hist_floor is not None and not args.hist_floor > 0:

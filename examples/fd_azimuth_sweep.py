@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -202,6 +203,16 @@ def main(argv: list[str] | None = None) -> int:
         help="comma-separated KOSNet weights (shipped names or .safetensors) to plot their azimuth spread",
     )
     args = parser.parse_args(argv)
+    from kosnet.errors import KosnetError
+
+    try:
+        return _run(args, parser)
+    except KosnetError as err:
+        print(f"fd_azimuth_sweep: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.frames < 2:
         parser.error("--frames must be at least 2")
     if args.background == "procedural":

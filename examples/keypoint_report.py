@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +31,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-images", type=int, default=96, help="images to use, evenly spaced")
     parser.add_argument("--json", metavar="OUT", help="also write the figures as JSON")
     args = parser.parse_args(argv)
+    from kosnet.errors import KosnetError
 
+    try:
+        return _run(args, parser)
+    except KosnetError as err:
+        print(f"keypoint_report: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     import torch
 
     from kosnet.data.bop import BopDataset

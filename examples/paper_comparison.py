@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 
@@ -39,7 +40,16 @@ def main(argv: list[str] | None = None) -> int:
         "--seed", type=int, default=777, help="seed of the tiny test set rendered when DATA is omitted"
     )
     args = parser.parse_args(argv)
+    from kosnet.errors import KosnetError
 
+    try:
+        return _run(args, parser)
+    except KosnetError as err:
+        print(f"paper_comparison: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from kosnet.data.bop import BopDataset
     from kosnet.decode.evaluation import evaluate
     from kosnet.decode.predictor import Predictor

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 from benchmarks.__main__ import targets, write_docs
 
 
@@ -21,11 +23,12 @@ def _results():
         "model": [
             {
                 "kind": "target",
-                "name": "small_400_bf16_speedup_over_fp32",
+                "name": "paper_400_bf16_speedup_over_fp32",
                 "value": 2.4,
                 "target": 3.0,
                 "met": False,
-            }
+            },
+            {"kind": "info", "name": "small_400_bf16_speedup_over_fp32", "value": 2.7, "note": "n"},
         ],
     }
 
@@ -38,7 +41,8 @@ def test_targets_are_checked_from_the_rows():
     assert rows["tracker update (random_walk), median ms"]["met"]
     assert not rows["tracker update (constant_velocity), median ms"]["met"]
     assert rows["tracker growth (constant_velocity), 1000 frames"]["met"]
-    assert not rows["small_400_bf16_speedup_over_fp32"]["met"]
+    assert not rows["paper_400_bf16_speedup_over_fp32"]["met"]
+    assert "small_400_bf16_speedup_over_fp32" not in rows  # an info row, not a target
     assert not any("relinearize" in k for k in rows)  # sweep rows are not targets
     assert targets({}) == []
 
@@ -50,3 +54,43 @@ def test_written_page_has_the_machine_and_the_target_table(tmp_path):
     assert "python -m benchmarks --quick" in text and "- cores: 2" in text
     assert "| renderer / bare loop, 640x480 | 0.34 | >= 0.6 | **not met** |" in text
     assert "## render" in text and "## fusion" in text
+
+
+def _fwd(config, precision, latency_ms, gflops_per_s):
+    return {
+        "kind": "forward",
+        "arch": "kosnet-kp2",
+        "config": config,
+        "size": 400,
+        "precision": precision,
+        "latency_ms": latency_ms,
+        "achieved_gflops_per_s": gflops_per_s,
+        "ratio_to_fp32_matmul": gflops_per_s / 300.0,
+    }
+
+
+def test_model_targets_hold_the_paper_config_to_3x_and_report_the_small_one():
+    from benchmarks.bench_model import _targets
+
+    rows = [
+        _fwd("paper", "fp32", 2000.0, 220.0),
+        _fwd("paper", "bf16", 500.0, 880.0),
+        _fwd("small", "fp32", 100.0, 115.0),
+        _fwd("small", "bf16", 40.0, 290.0),
+    ]
+    out = {r["name"]: r for r in _targets(rows)}
+    paper = out["paper_400_bf16_speedup_over_fp32"]
+    assert paper["kind"] == "target" and paper["value"] == 4.0 and paper["met"]
+    small = out["small_400_bf16_speedup_over_fp32"]
+    assert small["kind"] == "info" and small["value"] == 2.5 and "met" not in small
+    assert out["small_400_fp32_flop_rate_vs_fp32_matmul"]["kind"] == "target"
+    rows[1]["latency_ms"] = 800.0  # 2.5x: the paper config's target fails
+    assert not {r["name"]: r for r in _targets(rows)}["paper_400_bf16_speedup_over_fp32"]["met"]
+
+
+def test_elementwise_rows_time_relu_in_both_precisions():
+    from benchmarks.bench_model import _elementwise
+
+    rows = _elementwise(3, time.perf_counter)
+    assert [r["precision"] for r in rows] == ["fp32", "bf16"]
+    assert all(r["kind"] == "elementwise" and r["latency_ms"] > 0 and r["gb_per_s"] > 0 for r in rows)

@@ -478,3 +478,18 @@ def test_fd_azimuth_sweep_with_networks(tmp_path, capsys):
     assert example.main(["--frames", "4", "--weights", "kosnet-kp7-small", "--out", str(out)]) == 0
     assert "kosnet-kp7-small: mug found in" in capsys.readouterr().out
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize(
+    "name, argv",
+    [
+        ("paper_comparison", ["/nonexistent/data", "--weights", "kosnet-small"]),
+        ("azimuth_calibration", ["/nonexistent/data", "--weights", "kosnet-small"]),
+        ("keypoint_report", ["--weights", "nope"]),
+        ("fd_azimuth_sweep", ["--frames", "2", "--weights", "nope"]),
+    ],
+)
+def test_network_examples_report_bad_input_in_one_line(name, argv, capsys):
+    assert load_example(name).main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"{name}: error:") and "\n" not in err
