@@ -27,7 +27,7 @@ from collections.abc import Callable
 
 import torch
 
-from kosnet.model import build, count_flops
+from kosnet.model import build, count_flops, fold_batchnorm
 from kosnet.train.loss import belief_loss
 
 __all__ = ["run", "matmul_gflops"]
@@ -94,11 +94,20 @@ def _context(precision: str):
 
 
 def _forward(
-    config: str, arch: str, size: int, precision: str, channels_last: bool, reps: int, clock: Clock
+    config: str,
+    arch: str,
+    size: int,
+    precision: str,
+    channels_last: bool,
+    reps: int,
+    clock: Clock,
+    folded: bool = False,
 ) -> dict:
     torch.manual_seed(0)
     net = build(arch, config).eval()
     gflops = _gflops(net, config, arch, size)
+    if folded:  # what Predictor runs: batch norms folded into the convolutions
+        net = fold_batchnorm(net)
     if channels_last:
         net = net.to(memory_format=torch.channels_last)
     image = torch.rand(1, 3, size, size)
@@ -115,6 +124,7 @@ def _forward(
         "size": size,
         "precision": precision,
         "channels_last": channels_last,
+        "folded": folded,
         "batch": 1,
         "latency_ms": 1e3 * seconds,
         "gflops": gflops,
@@ -202,8 +212,16 @@ def run(quick: bool = False, *, cpu_time: bool = False) -> list[dict]:
         plan_train += [("small", 400, p, True, 8, 3) for p in ("fp32", "bf16")]
         plan_train += [("paper", 128, p, True, 8, 2) for p in ("fp32", "bf16")]
         plan_train += [("paper", 400, "bf16", True, 2, 2)]
+    # The Predictor's network (batch norms folded), beside the unfolded rows above.
+    plan_folded = (
+        [("small", 128, "fp32", 5)]
+        if quick
+        else [("small", s, p, 10 if s == 128 else 5) for s in (128, 400) for p in ("fp32", "bf16")]
+    )
     for config, size, precision, cl, reps in plan_fwd:
         rows.append(_forward(config, arch, size, precision, cl, reps, clock))
+    for config, size, precision, reps in plan_folded:
+        rows.append(_forward(config, arch, size, precision, True, reps, clock, folded=True))
     for config, size, precision, cl, batch, reps in plan_train:
         rows.append(_train(config, arch, size, precision, cl, batch, reps, clock))
     if not quick:
@@ -289,7 +307,7 @@ def _format(rows: list[dict]) -> str:
                 f"({r['gb_per_s']:.1f} GB/s read + write)"
             )
         else:
-            layout = "NHWC" if r["channels_last"] else "NCHW"
+            layout = ("NHWC" if r["channels_last"] else "NCHW") + (" folded" if r.get("folded") else "")
             head = (
                 f"{r['kind']:8s} {r['arch']:10s} {r['config']:5s} {r['size']:3d}px "
                 f"{r['precision']:4s} {layout} "

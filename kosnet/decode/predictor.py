@@ -167,7 +167,9 @@ class Predictor:
             ``.safetensors`` path (its ``.json`` sidecar beside it). The sha256 is checked before loading.
         precision: ``"fp32"`` (default) or ``"bf16"`` (autocast; faster for large inputs and batches on CPUs
             with AMX/AVX-512, no faster for one 128x128 image). The model runs channels_last, which is
-            about 6x faster than NCHW on these CPUs for batch 1 (``benchmarks/bench_model.py``).
+            about 6x faster than NCHW on these CPUs for batch 1 (``benchmarks/bench_model.py``), with
+            its batch norms folded into the convolutions (:func:`kosnet.model.fold_batchnorm`:
+            the same outputs, about 15% faster).
         decode: decoder thresholds. None: the defaults, updated with the sidecar's ``decode`` entry
             when it has one (settings fitted to that network on validation data, such as the
             ``hist_floor`` that calibrates its histograms; docs/results.md).
@@ -182,6 +184,7 @@ class Predictor:
     ) -> None:
         import torch
 
+        from kosnet.model.fold import fold_batchnorm
         from kosnet.model.weights import load_weights
 
         if precision not in ("bf16", "fp32"):
@@ -189,8 +192,7 @@ class Predictor:
         self.path = resolve_weights(weights)
         self.weights_name = str(weights)
         self.model, self.meta = load_weights(self.path)
-        self.model.eval()
-        self.model.to(memory_format=torch.channels_last)
+        self.model = fold_batchnorm(self.model.eval()).to(memory_format=torch.channels_last)
         self.arch = str(self.meta["arch"])
         self.objects = [load_object(n) for n in self.meta["objects"]]
         self.input_size = tuple(int(v) for v in self.meta["input_size"])
