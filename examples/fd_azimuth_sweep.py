@@ -110,6 +110,9 @@ def network_spreads(
     return out
 
 
+_NETWORK_COLORS = ("C2", "C4", "C6", "C8", "C9")  # the label curves use C0, C1, C3 and black
+
+
 def _label(weights: str) -> str:
     return Path(weights).stem if weights.endswith(".safetensors") else weights
 
@@ -165,7 +168,7 @@ def plot(
             "s-",
             ms=3,
             lw=1.5,
-            color=f"C{i + 2}",
+            color=_NETWORK_COLORS[i % len(_NETWORK_COLORS)],
             label=f"network: {_label(name)}",
         )
     ax.axhline(math.degrees(CIRCULAR_STD_CAP_RAD), color="0.5", ls=":", lw=1, label="uniform cap (103.9 deg)")
