@@ -146,6 +146,11 @@ def write_docs(
         _table([{**t, "met": "met" if t["met"] else "**not met**"} for t in targets(results)]),
         "",
     ]
+    notes = [r for rows in results.values() for r in rows if r.get("kind") == "info"]
+    if notes:
+        parts += ["Reported beside the targets, not targets themselves:", ""]
+        parts += [f"- {r['name']}: {_fmt(r['value'])} ({r['note']})" for r in notes]
+        parts += [""]
     for name, rows in results.items():
         parts += [f"## {name}", "", _table(rows) if rows else "(no rows)", ""]
     tmp = path.with_suffix(".md.tmp")

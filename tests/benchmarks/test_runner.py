@@ -54,6 +54,7 @@ def test_written_page_has_the_machine_and_the_target_table(tmp_path):
     assert "python -m benchmarks --quick" in text and "- cores: 2" in text
     assert "| renderer / bare loop, 640x480 | 0.34 | >= 0.6 | **not met** |" in text
     assert "## render" in text and "## fusion" in text
+    assert "- small_400_bf16_speedup_over_fp32: 2.7 (n)" in text
 
 
 def _fwd(config, precision, latency_ms, gflops_per_s):
