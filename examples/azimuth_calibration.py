@@ -159,6 +159,8 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     if args.hist_floor is not None and not args.hist_floor > 0:
         parser.error(f"--hist-floor: expected a positive number, found {args.hist_floor}")
 
+    from tqdm import tqdm
+
     from kosnet.data.bop import BopDataset
     from kosnet.decode.evaluation import evaluate
     from kosnet.decode.predictor import Predictor
@@ -171,7 +173,15 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             parser.error(f"--weights: {weights} is a DOPE network, which has no azimuth histograms")
         if args.hist_floor is not None:
             predictor.decode_config = replace(predictor.decode_config, hist_floor=args.hist_floor)
-        res = evaluate(predictor, dataset, max_images=args.max_images)
+        n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
+        res = evaluate(
+            predictor,
+            dataset,
+            max_images=args.max_images,
+            progress=lambda it, w=weights, n=n: tqdm(
+                it, desc=Path(w).stem, total=n, unit="img", disable=None
+            ),
+        )
         hists, truth, label_std = [], [], []
         for r in res.objects.values():
             if r.symmetric:

@@ -50,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from tqdm import tqdm
+
     from kosnet.data.bop import BopDataset
     from kosnet.decode.evaluation import evaluate
     from kosnet.decode.predictor import Predictor
@@ -85,7 +87,15 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         predictor.decode_config = replace(
             predictor.decode_config, use_north_arm=not args.no_north_arm, use_crossings=args.crossings
         )
-        res = evaluate(predictor, dataset, max_images=args.max_images)
+        n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
+        res = evaluate(
+            predictor,
+            dataset,
+            max_images=args.max_images,
+            progress=lambda it, w=weights, n=n: tqdm(
+                it, desc=Path(w).stem, total=n, unit="img", disable=None
+            ),
+        )
         results[weights] = res.to_json()
         for name, r in res.objects.items():
             curves["add"][f"{name} ({weights})"] = r.add_m
