@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gtsam
@@ -295,7 +295,7 @@ def solve_pose(problem: Problem, position: np.ndarray | None, config: FusionConf
     if position is not None:
         tri = hyps.copy()
         tri[:, :3, 3] = position
-        hyps = np.concatenate([tri, hyps]) if isinstance(problem, GaussianProblem) else tri
+        hyps = np.concatenate([tri, hyps])
     scores = problem.nll(hyps)
     picked: list[np.ndarray] = []
     for i in np.argsort(scores, kind="stable"):
@@ -513,19 +513,33 @@ def fuse(
     parsed = parse_views(views)
     out: dict[str, FusedEstimate] = {}
     for name, (obj, clusters) in cluster_detections(parsed, objects, cfg).items():
+        estimates = []
         for inst, cluster in zip(instance_names(name, len(clusters)), clusters, strict=True):
             items = [
                 (parsed[m.view], parsed[m.view].detections[m.index], f"views[{m.view}].detections[{m.index}]")
                 for m in cluster.members
             ]
-            out[inst] = fuse_instance(
-                inst,
-                items,
-                [m.view for m in cluster.members],
-                len(parsed),
-                obj,
-                likelihood=likelihood,
-                config=cfg,
-                position=cluster.position,
+            estimates.append(
+                fuse_instance(
+                    inst,
+                    items,
+                    [m.view for m in cluster.members],
+                    len(parsed),
+                    obj,
+                    likelihood=likelihood,
+                    config=cfg,
+                    position=cluster.position,
+                )
             )
+        # Name the instances by their support after the solve: the most inlier views first (then
+        # the lower NLL of those), so that a cluster that a false detection joined and that the
+        # solver then mostly rejected does not take the plain name from the well-supported one.
+        estimates.sort(key=_support_order)
+        for inst, est in zip(instance_names(name, len(estimates)), estimates, strict=True):
+            out[inst] = replace(est, object=inst)
     return out
+
+
+def _support_order(est: FusedEstimate) -> tuple[int, float]:
+    inliers = [v for v in est.views if v.inlier]
+    return (-len(inliers), sum(v.nll for v in inliers))

@@ -1,8 +1,10 @@
 """fuse(): accuracy, calibrated covariances, ambiguity, symmetry, outliers, instances, references."""
 
+import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -266,3 +268,23 @@ def test_views_with_different_bin_counts_fuse_together(mug):
     est = fuse([fine, coarse, a.views[2]])["mug"]
     rot, trans, _, _ = _errors(est, X)
     assert rot < 6.0 and trans < 0.01
+
+
+@pytest.mark.parametrize("seed", [2, 4])
+def test_real_network_views_with_false_detections_fuse_onto_the_object(seed):
+    """Regression cases from `kosnet demo --seed 2/4` (four views, KP7 network): two views hold a
+    second, false mug detection that the association put in the largest cluster. Seed 4: that
+    cluster's triangulated centre is 9.5 cm off, and starting only there left every detection an
+    outlier (the solver stopped after one step); starting from each view's own pose as well finds the
+    object. Seed 2: the largest cluster is the false one; the instance with the most inlier views
+    now takes the plain name."""
+    doc = json.loads((Path(__file__).parent / "data" / f"demo_seed{seed}_views.json").read_text())
+    truth = np.asarray(doc["world_from_object_true"])
+    out = fuse(doc["views"])
+    est = out["mug"]
+    assert np.linalg.norm(est.world_from_object[:3, 3] - truth[:3, 3]) < 0.01
+    assert rotation_angle(est.world_from_object[:3, :3], truth[:3, :3]) < np.radians(20)
+    n_inliers = sum(v.inlier for v in est.views)
+    assert n_inliers >= 2
+    for other in (k for k in out if k != "mug"):
+        assert sum(v.inlier for v in out[other].views) <= n_inliers
