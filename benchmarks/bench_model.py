@@ -7,7 +7,8 @@ On a machine shared with other work, ``--threads 1 --cpu-time`` gives per-core f
 other processes do not distort (wall-clock numbers there can be several times too slow).
 
 ``run(quick)`` returns one dict per measurement (``kind`` = ``matmul``, ``forward``, ``train``,
-``elementwise``, ``target`` or ``info``). FLOPs count 2 per multiply-accumulate
+``fold`` (the network unfolded and with its batch norms folded, as ``Predictor`` runs it, timed in
+turn), ``elementwise``, ``target`` or ``info``). FLOPs count 2 per multiply-accumulate
 (:func:`kosnet.model.count_flops`), so the achieved GFLOP/s of a network and of a matmul compare
 directly. Targets (issue 12): each config's achieved rate at 400x400 is at least 30% of the fp32
 matmul rate, and bf16 is at least 3x faster than fp32 for the network that runs at 400x400, the
@@ -20,6 +21,7 @@ slower in bf16 than in fp32 on these CPUs, so its non-convolution work does not 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import statistics
 import time
@@ -101,13 +103,10 @@ def _forward(
     channels_last: bool,
     reps: int,
     clock: Clock,
-    folded: bool = False,
 ) -> dict:
     torch.manual_seed(0)
     net = build(arch, config).eval()
     gflops = _gflops(net, config, arch, size)
-    if folded:  # what Predictor runs: batch norms folded into the convolutions
-        net = fold_batchnorm(net)
     if channels_last:
         net = net.to(memory_format=torch.channels_last)
     image = torch.rand(1, 3, size, size)
@@ -124,11 +123,40 @@ def _forward(
         "size": size,
         "precision": precision,
         "channels_last": channels_last,
-        "folded": folded,
         "batch": 1,
         "latency_ms": 1e3 * seconds,
         "gflops": gflops,
         "achieved_gflops_per_s": gflops / seconds,
+    }
+
+
+def _fold_ab(config: str, arch: str, size: int, precision: str, reps: int, clock: Clock) -> dict:
+    """Batch-1 forward (channels_last) of one network unfolded and with its batch norms folded
+    (:func:`kosnet.model.fold_batchnorm`, what ``Predictor`` runs), timed call by call in turn."""
+    torch.manual_seed(0)
+    net = build(arch, config).eval().to(memory_format=torch.channels_last)
+    folded = fold_batchnorm(copy.deepcopy(net)).to(memory_format=torch.channels_last)
+    image = torch.rand(1, 3, size, size)
+    times: dict[str, list[float]] = {"unfolded": [], "folded": []}
+    with torch.inference_mode(), _context(precision):
+        for _ in range(2):
+            net(image)
+            folded(image)
+        for _ in range(reps):
+            for name, model in (("unfolded", net), ("folded", folded)):
+                t = clock()
+                model(image)
+                times[name].append(clock() - t)
+    unfolded_ms, folded_ms = (1e3 * statistics.median(times[k]) for k in ("unfolded", "folded"))
+    return {
+        "kind": "fold",
+        "config": config,
+        "arch": arch,
+        "size": size,
+        "precision": precision,
+        "unfolded_ms": unfolded_ms,
+        "folded_ms": folded_ms,
+        "speedup": unfolded_ms / folded_ms,
     }
 
 
@@ -212,16 +240,12 @@ def run(quick: bool = False, *, cpu_time: bool = False) -> list[dict]:
         plan_train += [("small", 400, p, True, 8, 3) for p in ("fp32", "bf16")]
         plan_train += [("paper", 128, p, True, 8, 2) for p in ("fp32", "bf16")]
         plan_train += [("paper", 400, "bf16", True, 2, 2)]
-    # The Predictor's network (batch norms folded), beside the unfolded rows above.
-    plan_folded = (
-        [("small", 128, "fp32", 5)]
-        if quick
-        else [("small", s, p, 10 if s == 128 else 5) for s in (128, 400) for p in ("fp32", "bf16")]
-    )
     for config, size, precision, cl, reps in plan_fwd:
         rows.append(_forward(config, arch, size, precision, cl, reps, clock))
-    for config, size, precision, reps in plan_folded:
-        rows.append(_forward(config, arch, size, precision, True, reps, clock, folded=True))
+    # The Predictor's network (batch norms folded) against the same network unfolded, in turn.
+    plan_fold = [(128, "fp32")] if quick else [(s, p) for s in (128, 400) for p in ("fp32", "bf16")]
+    for size, precision in plan_fold:
+        rows.append(_fold_ab("small", arch, size, precision, 30 if size == 128 else 8, clock))
     for config, size, precision, cl, batch, reps in plan_train:
         rows.append(_train(config, arch, size, precision, cl, batch, reps, clock))
     if not quick:
@@ -301,13 +325,18 @@ def _format(rows: list[dict]) -> str:
             )
         elif r["kind"] == "info":
             lines.append(f"info     {r['name']}: {r['value']:.2f} ({r['note']})")
+        elif r["kind"] == "fold":
+            lines.append(
+                f"fold     {r['config']} {r['size']}px {r['precision']}: {r['unfolded_ms']:.2f} ms unfolded, "
+                f"{r['folded_ms']:.2f} ms folded ({r['speedup']:.2f}x)"
+            )
         elif r["kind"] == "elementwise":
             lines.append(
                 f"eltwise  {r['op']} {r['precision']} {r['shape']}: {r['latency_ms']:.3f} ms "
                 f"({r['gb_per_s']:.1f} GB/s read + write)"
             )
         else:
-            layout = ("NHWC" if r["channels_last"] else "NCHW") + (" folded" if r.get("folded") else "")
+            layout = "NHWC" if r["channels_last"] else "NCHW"
             head = (
                 f"{r['kind']:8s} {r['arch']:10s} {r['config']:5s} {r['size']:3d}px "
                 f"{r['precision']:4s} {layout} "

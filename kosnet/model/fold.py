@@ -5,7 +5,7 @@ gamma + beta``, so a ``Conv2d`` followed by one is the same function as a single
 scaled weights and a shifted bias. Every conv + BN block of the network (``blocks.conv_block``) is a
 pair of neighbours in an ``nn.Sequential``; folding them removes one full pass over each feature
 map. :class:`~kosnet.decode.predictor.Predictor` folds the networks it loads: about 15% less time
-per 128x128 image in fp32 on this machine (``benchmarks/bench_model.py``, the ``folded`` rows), with
+per 128x128 image in fp32 on this machine (``benchmarks/bench_model.py``, the ``fold`` rows), with
 outputs equal to the unfolded network's to float rounding (tests/model/test_fold.py).
 """
 

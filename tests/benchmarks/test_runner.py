@@ -95,3 +95,11 @@ def test_elementwise_rows_time_relu_in_both_precisions():
     rows = _elementwise(3, time.perf_counter)
     assert [r["precision"] for r in rows] == ["fp32", "bf16"]
     assert all(r["kind"] == "elementwise" and r["latency_ms"] > 0 and r["gb_per_s"] > 0 for r in rows)
+
+
+def test_fold_rows_time_the_unfolded_and_folded_network_in_turn():
+    from benchmarks.bench_model import _fold_ab
+
+    row = _fold_ab("small", "kosnet-kp2", 64, "fp32", 2, time.perf_counter)
+    assert row["kind"] == "fold" and row["unfolded_ms"] > 0 and row["folded_ms"] > 0
+    assert row["speedup"] == row["unfolded_ms"] / row["folded_ms"]
