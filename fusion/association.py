@@ -110,8 +110,8 @@ def associate(refs: Sequence[DetectionRef], gate: float = CHI2_3DOF_999) -> list
         gate: Mahalanobis-squared threshold for joining a cluster.
 
     Returns:
-        Clusters ordered by number of views (then total score, then first view): the first is the
-        instance called by the object's plain name.
+        Clusters ordered by number of views (then total score, then first view). ``fusion.fuse``
+        names the instances after solving, by their inlier support, not by this order.
     """
     order = sorted(refs, key=lambda d: (-d.score, d.view, d.index))
     clusters: list[Cluster] = []

@@ -490,8 +490,9 @@ def fuse(
         config: solver settings (:class:`FusionConfig`).
 
     Returns:
-        One :class:`~kosnet.schema.FusedEstimate` per instance: ``"mug"``, ``"mug#2"``, ... in order of
-        first appearance of the object name; each has one ``ViewFit`` per input view (``nll`` 0 and
+        One :class:`~kosnet.schema.FusedEstimate` per instance: ``"mug"``, ``"mug#2"``, ... (objects in
+        order of first appearance; an object's instances by support: the most inlier views first);
+        each has one ``ViewFit`` per input view (``nll`` 0 and
         ``inlier`` False for a view without a detection of that instance).
 
     Raises:
