@@ -55,10 +55,12 @@ def calibration_groups(
         ambiguous_rad: views whose label std exceeds this are "ambiguous", the others "clear".
     """
     from kosnet.decode.kos import histogram_mean_std
+    from kosnet.geometry.bins import circular_bins
     from kosnet.metrics.calibration import coverage_curve, histogram_nll
 
     n = hists.shape[1] if hists.size else 72
-    bins = np.floor(np.mod(truth_rad, 2 * math.pi) / (2 * math.pi / n)).astype(int) % n
+    grid = circular_bins(n)
+    bins = grid.index(truth_rad)
     masks = {
         "all": np.ones(len(truth_rad), dtype=bool),
         "clear": label_std_rad <= ambiguous_rad,
@@ -77,8 +79,7 @@ def calibration_groups(
             continue
         H = hists[mask]
         stds = np.array([histogram_mean_std(h, True, 0.0, 2 * math.pi)[1] for h in H])
-        modes = (np.argmax(H, axis=1) + 0.5) * (2 * math.pi / n)
-        err = np.abs((modes - truth_rad[mask] + math.pi) % (2 * math.pi) - math.pi)
+        err = np.abs(grid.delta(grid.centers[np.argmax(H, axis=1)], truth_rad[mask]))
         nll = histogram_nll(H, n, truth_rad[mask], True, 0.0, 2 * math.pi)
         out[group] = {
             "n": int(mask.sum()),
@@ -173,14 +174,11 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             parser.error(f"--weights: {weights} is a DOPE network, which has no azimuth histograms")
         if args.hist_floor is not None:
             predictor.decode_config = replace(predictor.decode_config, hist_floor=args.hist_floor)
-        n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
         res = evaluate(
             predictor,
             dataset,
             max_images=args.max_images,
-            progress=lambda it, w=weights, n=n: tqdm(
-                it, desc=Path(w).stem, total=n, unit="img", disable=None
-            ),
+            progress=lambda it, w=weights: tqdm(it, desc=Path(w).stem, unit="img", disable=None),
         )
         hists, truth, label_std = [], [], []
         for r in res.objects.values():

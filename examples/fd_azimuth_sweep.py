@@ -89,6 +89,7 @@ def network_spreads(
     frame (NaN where the network finds no mug; the highest-scoring mug where it finds several)."""
     from kosnet.decode.kos import histogram_mean_std
     from kosnet.decode.predictor import Predictor
+    from kosnet.geometry.bins import circular_bins
 
     camera = reference_camera(size)
     out: dict[str, dict[str, np.ndarray]] = {}
@@ -103,9 +104,9 @@ def network_spreads(
                 continue
             best = max(mugs, key=lambda d: d.score)
             hist = np.asarray(best.azimuth_hist)
+            grid = circular_bins(hist.size)
             std.append(histogram_mean_std(hist, True, 0.0, 2.0 * math.pi)[1])
-            mode = (int(np.argmax(hist)) + 0.5) * 2.0 * math.pi / hist.size
-            error.append(abs((mode - truth + math.pi) % (2.0 * math.pi) - math.pi))
+            error.append(abs(float(grid.delta(grid.centers[int(np.argmax(hist))], truth))))
         out[name] = {"std": np.asarray(std), "error": np.asarray(error)}
     return out
 

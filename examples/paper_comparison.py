@@ -87,14 +87,11 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         predictor.decode_config = replace(
             predictor.decode_config, use_north_arm=not args.no_north_arm, use_crossings=args.crossings
         )
-        n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
         res = evaluate(
             predictor,
             dataset,
             max_images=args.max_images,
-            progress=lambda it, w=weights, n=n: tqdm(
-                it, desc=Path(w).stem, total=n, unit="img", disable=None
-            ),
+            progress=lambda it, w=weights: tqdm(it, desc=Path(w).stem, unit="img", disable=None),
         )
         results[weights] = res.to_json()
         for name, r in res.objects.items():
