@@ -14,7 +14,7 @@ from kosnet.errors import DataError
 
 T = TypeVar("T")
 
-__all__ = ["print_json", "progress", "read_rgb", "parse_color"]
+__all__ = ["print_json", "progress", "read_rgb", "parse_color", "add_zoom_argument", "zoom_from_args"]
 
 
 def print_json(doc: Any) -> None:
@@ -81,3 +81,36 @@ def parse_color(text: str, field: str) -> tuple[float, float, float]:
 def dumps_line(doc: Any) -> str:
     """One compact JSON line."""
     return json.dumps(doc, allow_nan=False, separators=(",", ":"))
+
+
+def add_zoom_argument(p: Any) -> None:
+    """``--zoom``: the second looks of :mod:`kosnet.decode.zoom` (the weights' own setting by default)."""
+    p.add_argument(
+        "--zoom",
+        default="auto",
+        metavar="auto|off|Z1,Z2",
+        help="second looks through crops magnified Z1, Z2, ... times around each detection "
+        "(auto: the weights' sidecar setting; off: one look; docs/decoding.md)",
+    )
+
+
+def zoom_from_args(args: Any) -> Any:
+    """``--zoom`` as a :class:`~kosnet.decode.zoom.ZoomConfig`, or None for the sidecar's setting."""
+    from kosnet.decode.zoom import ZoomConfig
+    from kosnet.errors import KosnetError, field_error
+
+    text = str(getattr(args, "zoom", "auto")).strip().lower()
+    if text == "auto":
+        return None
+    if text == "off":
+        return ZoomConfig()
+    try:
+        zooms = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise field_error(
+            KosnetError, "zoom", "auto, off or magnifications like 1.4,1.8", args.zoom
+        ) from None
+    try:
+        return ZoomConfig(zooms=zooms)
+    except KosnetError as err:
+        raise field_error(KosnetError, "zoom", "magnifications in (1, 8], like 1.4,1.8", args.zoom) from err

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from kosnet.cli._common import print_json, progress
+from kosnet.cli._common import add_zoom_argument, print_json, progress, zoom_from_args
 
 __all__ = ["add_arguments", "run"]
 
@@ -16,6 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--weights", default="kosnet-small", help="shipped name or .safetensors path")
     p.add_argument("--precision", choices=("bf16", "fp32"), default="fp32")
+    add_zoom_argument(p)
     p.add_argument("--max-images", type=int, default=None, help="evaluate at most this many images")
     p.add_argument(
         "--min-visib", type=float, default=0.1, help="skip instances less visible than this (BOP: 0.1)"
@@ -39,7 +40,7 @@ def run(args: argparse.Namespace) -> int:
             f"--min-visib: expected a fraction in [0, 1], found {args.min_visib}", field="min_visib"
         )
     dataset = BopDataset(args.data, args.split)
-    predictor = Predictor(args.weights, precision=args.precision)
+    predictor = Predictor(args.weights, precision=args.precision, zoom=zoom_from_args(args))
     saved = []
 
     def on_image(rec, pred):  # noqa: ANN001, ANN202 - a few histogram pictures for the report

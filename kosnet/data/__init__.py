@@ -31,6 +31,7 @@ __all__ = [
     # augmentation
     "AugmentConfig",
     "augment_image",
+    "zoom_crop",
     # torch
     "BopKosDataset",
     # generator
@@ -57,6 +58,7 @@ _LAZY = {
     "to_output_cells": "kosnet.data.targets",
     "AugmentConfig": "kosnet.data.augment",
     "augment_image": "kosnet.data.augment",
+    "zoom_crop": "kosnet.data.crop",
     "BopKosDataset": "kosnet.data.dataset",
     "RenderConfig": "kosnet.data.generator",
     "RandomizationRanges": "kosnet.data.randomize",

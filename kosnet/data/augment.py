@@ -11,6 +11,14 @@ In this order, each drawn independently:
 
 Pure numpy and OpenCV; the torch Dataset calls :func:`augment_image` with a generator seeded from
 (seed, epoch, index), so augmentations are reproducible.
+
+Not in the paper, and off by default: a **zoom** (``zoom_p``), applied by the Dataset before the
+three above because it changes the camera. With probability ``zoom_p`` the input becomes a crop
+magnified by a factor uniform in ``zoom_range`` about a random labelled instance's centre, moved by up
+to ``zoom_jitter`` of the crop's size (:func:`kosnet.data.crop.zoom_crop`); the targets come from the
+crop's camera. It shows a 128x128 network its objects larger than the data has them, as the decoder's
+second looks (:mod:`kosnet.decode.zoom`) do. Its draws come from their own generator, so that runs
+without it keep their augmentations.
 """
 
 from __future__ import annotations
@@ -41,9 +49,12 @@ class AugmentConfig:
     noise_p: float = 1.0
     noise_amplitude: float = 20.0
     channel_swap_p: float = 0.3
+    zoom_p: float = 0.0
+    zoom_range: tuple[float, float] = (1.0, 2.0)
+    zoom_jitter: float = 0.25
 
     def __post_init__(self) -> None:
-        for name in ("blur_p", "noise_p", "channel_swap_p"):
+        for name in ("blur_p", "noise_p", "channel_swap_p", "zoom_p"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise field_error(KosnetError, f"augment.{name}", "a probability in [0, 1]", v)
@@ -54,6 +65,15 @@ class AugmentConfig:
             raise field_error(KosnetError, "augment.blur_sigma_range", "0 < lo <= hi", self.blur_sigma_range)
         if not (math.isfinite(self.noise_amplitude) and self.noise_amplitude >= 0):
             raise field_error(KosnetError, "augment.noise_amplitude", "a number >= 0", self.noise_amplitude)
+        try:
+            z_lo, z_hi = (float(v) for v in self.zoom_range)
+        except (TypeError, ValueError):
+            raise field_error(KosnetError, "augment.zoom_range", "(lo, hi)", self.zoom_range) from None
+        if not (1.0 <= z_lo <= z_hi <= 8.0):
+            raise field_error(KosnetError, "augment.zoom_range", "1 <= lo <= hi <= 8", self.zoom_range)
+        j = self.zoom_jitter
+        if isinstance(j, bool) or not isinstance(j, (int, float)) or not 0.0 <= j <= 0.5:
+            raise field_error(KosnetError, "augment.zoom_jitter", "a share of the crop in [0, 0.5]", j)
 
 
 def augment_image(

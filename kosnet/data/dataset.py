@@ -27,6 +27,7 @@ from torch.utils.data import Dataset
 
 from kosnet.data.augment import AugmentConfig, augment_image
 from kosnet.data.bop import BopDataset, ImageRecord
+from kosnet.data.crop import zoom_crop
 from kosnet.data.targets import (
     ARCH_KEYPOINTS,
     InstanceTarget,
@@ -202,11 +203,45 @@ class BopKosDataset(Dataset):
                 )
         return out
 
+    def input_view(self, index: int) -> tuple[np.ndarray, CameraIntrinsics]:
+        """Sample ``index``'s network input before the colour augmentations, and its camera: the
+        letterboxed image, or in the current epoch the zoom augmentation's crop when it draws one."""
+        rec = self.bop[index]
+        image, camera = letterbox(rec.load_rgb(), rec.camera, self.input_size)
+        if self.augment is not None and self.augment.zoom_p > 0.0:
+            image, camera = self._zoom(rec, image, camera, index)
+        return image, camera
+
+    def _zoom(
+        self, rec: ImageRecord, image: np.ndarray, camera: CameraIntrinsics, index: int
+    ) -> tuple[np.ndarray, CameraIntrinsics]:
+        """The zoom augmentation (:mod:`kosnet.data.augment`): a magnified crop about a random instance."""
+        cfg = self.augment
+        assert cfg is not None
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, int(index), 1]))
+        if rng.random() >= cfg.zoom_p:
+            return image, camera
+        scale = float(rng.uniform(*cfg.zoom_range))
+        jitter = rng.uniform(-cfg.zoom_jitter, cfg.zoom_jitter, 2)
+        centres = []
+        for inst in rec.instances:
+            if inst.obj_id not in self.obj_ids or inst.cam_from_obj[2, 3] <= 0.0:
+                continue
+            if inst.visib_fract is not None and inst.visib_fract < self.min_visib_fract:
+                continue
+            centres.append(camera.project(inst.cam_from_obj[:3, 3])[0])
+        if not centres:
+            return image, camera
+        W, H = self.input_size
+        centre = centres[int(rng.integers(len(centres)))] + jitter * np.array([W, H]) / scale
+        crop, crop_camera, _ = zoom_crop(image, camera, centre, scale, (W, H))
+        return crop, crop_camera
+
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         if not 0 <= index < len(self):
             raise IndexError(index)
         rec = self.bop[index]
-        image, camera = letterbox(rec.load_rgb(), rec.camera, self.input_size)
+        image, camera = self.input_view(index)
         if self.augment is not None:
             image, _ = augment_image(image, self.rng(index), self.augment)
         blocks: dict[str, list[np.ndarray]] = {}

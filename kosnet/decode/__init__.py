@@ -8,6 +8,7 @@ from kosnet.decode.kos import (
     map_pose,
     to_original_camera,
 )
+from kosnet.decode.zoom import ZoomConfig, pool_detections
 
 __all__ = [
     "DecodeConfig",
@@ -16,4 +17,6 @@ __all__ = [
     "histogram_mean_std",
     "map_pose",
     "to_original_camera",
+    "ZoomConfig",
+    "pool_detections",
 ]

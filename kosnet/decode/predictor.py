@@ -17,7 +17,8 @@ import numpy as np
 
 from kosnet.decode.dope import DopeDetection, decode_dope
 from kosnet.decode.kos import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
-from kosnet.errors import DataError, WeightsError, field_error
+from kosnet.decode.zoom import ZoomConfig, crop_to_original, look_scales, pool_detections
+from kosnet.errors import DataError, KosnetError, WeightsError, field_error
 from kosnet.geometry import CameraIntrinsics, gaussian_histogram, kos_from_pose
 from kosnet.geometry.bins import circular_bins, elevation_bins
 from kosnet.objects import ObjectModel, load_object
@@ -159,6 +160,25 @@ def _sidecar_decode_config(meta: dict, stride: int, path: Path) -> DecodeConfig:
     return DecodeConfig(stride=stride, **clean)
 
 
+def _sidecar_zoom_config(meta: dict, path: Path) -> ZoomConfig:
+    """The sidecar's ``zoom`` entry as a :class:`ZoomConfig` (off when there is none).
+
+    Raises:
+        WeightsError: naming ``zoom.<key>`` for an unknown setting or a bad value.
+    """
+    settings = meta.get("zoom") or {}
+    if not isinstance(settings, dict):
+        raise field_error(WeightsError, "zoom", "an object of ZoomConfig settings", settings)
+    names = sorted(f.name for f in fields(ZoomConfig))
+    for key in settings:
+        if key not in names:
+            raise field_error(WeightsError, f"zoom.{key}", f"one of {names} ({path})", key)
+    try:
+        return ZoomConfig(**settings)
+    except KosnetError as exc:
+        raise WeightsError(f"{exc} ({path})", field=exc.field) from None
+
+
 class Predictor:
     """A loaded network ready to run on images.
 
@@ -173,6 +193,8 @@ class Predictor:
         decode: decoder thresholds. None: the defaults, updated with the sidecar's ``decode`` entry
             when it has one (settings fitted to that network on validation data, such as the
             ``hist_floor`` that calibrates its histograms; docs/results.md).
+        zoom: second looks at each KOSNet detection through magnified crops
+            (:mod:`kosnet.decode.zoom`). None: the sidecar's ``zoom`` entry, else none.
     """
 
     def __init__(
@@ -181,6 +203,7 @@ class Predictor:
         *,
         precision: str = "fp32",
         decode: DecodeConfig | None = None,
+        zoom: ZoomConfig | None = None,
     ) -> None:
         import torch
 
@@ -203,6 +226,7 @@ class Predictor:
         self.decode_config = decode or _sidecar_decode_config(
             self.meta, int(getattr(self.model, "stride", 8)), self.path
         )
+        self.zoom_config = zoom if zoom is not None else _sidecar_zoom_config(self.meta, self.path)
         self._torch = torch
 
     def object_model(self, name: str) -> ObjectModel:
@@ -266,6 +290,8 @@ class Predictor:
                 obj = self.object_model(det.object)
                 north_arm = self.decode_config.use_north_arm
                 detections.append(to_original_camera(det, scale, pad, camera, obj, north_arm=north_arm))
+            if self.zoom_config.enabled:
+                detections = self._second_looks(image, camera, scale, detections)
         if objects is not None:
             detections = [d for d in detections if d.object in set(objects)]
         view = View(
@@ -276,6 +302,58 @@ class Predictor:
             detections=tuple(detections),
         )
         return Prediction(view, maps, boxed_cam, scale, pad)
+
+    def _second_looks(
+        self, image: np.ndarray, camera: CameraIntrinsics, scale: float, detections: list[Detection]
+    ) -> list[Detection]:
+        """Pool each detection with what the network sees in magnified crops around it (``zoom``).
+
+        All crops of an image run as one batch. A crop's detection of the same object nearest the
+        crop's centre (within the gate) is a look; a detection with no look is returned unchanged.
+        """
+        from kosnet.data.crop import zoom_crop
+
+        cfg, W, H = self.zoom_config, self.input_size[0], self.input_size[1]
+        jobs: list[tuple[int, np.ndarray, CameraIntrinsics]] = []
+        crops: list[np.ndarray] = []
+        for i, det in enumerate(detections):
+            for z in look_scales(det.radius_px * scale, cfg):
+                crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, (W, H))
+                crops.append(crop)
+                jobs.append((i, A, crop_camera))
+        if not crops:
+            return detections
+        maps = [m for b in range(0, len(crops), 16) for m in self.run_maps(crops[b : b + 16])]
+        looks: list[list[Detection]] = [[d] for d in detections]
+        middle = np.array([(W - 1) / 2.0, (H - 1) / 2.0])
+        gate_px = cfg.gate_cells * self.decode_config.stride
+        for (i, A, crop_camera), m in zip(jobs, maps, strict=True):
+            name = detections[i].object
+            found = [
+                d
+                for d in decode_kosnet(m, self.objects, crop_camera, self.decode_config, with_pose=False)
+                if d.object == name
+            ]
+            if not found:
+                continue
+            best = min(found, key=lambda d: float(np.linalg.norm(d.center_px - middle)))
+            if float(np.linalg.norm(best.center_px - middle)) <= max(0.5 * best.radius_px, gate_px):
+                looks[i].append(crop_to_original(best, A))
+        out = []
+        for det, seen in zip(detections, looks, strict=True):
+            if len(seen) == 1:
+                out.append(det)
+                continue
+            pooled = pool_detections(seen)
+            try:
+                T, C = gaussian_pose(
+                    pooled, camera, self.object_model(det.object), north_arm=self.decode_config.use_north_arm
+                )
+            except KosnetError:
+                out.append(det)  # the pooled pose is impossible (inside the sphere): keep the first look
+                continue
+            out.append(replace(pooled, cam_from_object=T, pose_covariance=C))
+        return out
 
 
 def fd_covariance(view: View, image: np.ndarray, objects: dict[str, ObjectModel]) -> View:

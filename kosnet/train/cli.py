@@ -118,6 +118,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="range of the augmentation's Gaussian-blur sigma in input pixels (default 0.1,2.0: the "
         "paper's, for 400x400 inputs; 0.1,0.64 keeps its relative blur at 128x128)",
     )
+    parser.add_argument(
+        "--zoom-p",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="probability of the zoom augmentation: a crop magnified about a random instance "
+        "(default 0: off; docs/training.md)",
+    )
+    parser.add_argument(
+        "--zoom-range",
+        default=None,
+        metavar="LO,HI",
+        help="the zoom augmentation's magnification range (default 1,2)",
+    )
     parser.add_argument("--workers", type=int, default=0, metavar="W", help="DataLoader worker processes")
     parser.add_argument(
         "--checkpoint-every", type=int, default=500, metavar="N", help="steps between checkpoints"
@@ -147,25 +161,42 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
+def _pair(text: str, field: str, example: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise field_error(TrainConfigError, field, f"LO,HI, e.g. {example}", text) from None
+    return lo, hi
+
+
 def _augment(args: argparse.Namespace) -> Any:
     """The dataset's ``augment``: False (``--no-augment``), True (the paper's augmentations) or an
-    :class:`~kosnet.data.augment.AugmentConfig` with the ``--blur-sigma LO,HI`` range."""
+    :class:`~kosnet.data.augment.AugmentConfig` with the ``--blur-sigma LO,HI`` range and the zoom
+    (``--zoom-p``, ``--zoom-range``)."""
     if args.no_augment:
         return False
-    if args.blur_sigma is None:
+    zoom_p = getattr(args, "zoom_p", 0.0) or 0.0
+    zoom_range = getattr(args, "zoom_range", None)
+    if args.blur_sigma is None and zoom_p == 0.0 and zoom_range is None:
         return True
     from kosnet.data.augment import AugmentConfig
 
+    settings: dict[str, Any] = {}
+    if args.blur_sigma is not None:
+        settings["blur_sigma_range"] = _pair(args.blur_sigma, "blur_sigma", "0.1,0.64")
     try:
-        lo, hi = (float(v) for v in args.blur_sigma.split(","))
-    except ValueError:
-        raise field_error(
-            TrainConfigError, "blur_sigma", "LO,HI in pixels, e.g. 0.1,0.64", args.blur_sigma
-        ) from None
-    try:
-        return AugmentConfig(blur_sigma_range=(lo, hi))
+        AugmentConfig(**settings)
     except KosnetError as err:
         raise field_error(TrainConfigError, "blur_sigma", "0 < LO <= HI, finite", args.blur_sigma) from err
+    if not (isinstance(zoom_p, float) and 0.0 <= zoom_p <= 1.0):
+        raise field_error(TrainConfigError, "zoom_p", "a probability in [0, 1]", zoom_p)
+    settings["zoom_p"] = zoom_p
+    if zoom_range is not None:
+        settings["zoom_range"] = _pair(zoom_range, "zoom_range", "1,2")
+    try:
+        return AugmentConfig(**settings)
+    except KosnetError as err:
+        raise field_error(TrainConfigError, "zoom_range", "1 <= LO <= HI <= 8", zoom_range) from err
 
 
 def _parse_loss_weights(items: list[str]) -> dict[str, float]:

@@ -92,3 +92,22 @@ def test_eval_reports_every_field_on_a_tiny_dataset(tmp_path, capsys):
     assert (tmp_path / "plots" / "accuracy_add.png").exists()
     assert main(["eval", str(data)]) == 0
     assert "median errors of matched instances" in capsys.readouterr().out
+
+
+def test_zoom_flag_turns_second_looks_on_and_off_and_bad_values_are_one_line_errors(tmp_path, capsys):
+    mug = load_object("mug")
+    _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), mug)
+    image, cam = tmp_path / "view.png", tmp_path / "cam.json"
+    cv2.imwrite(str(image), views[0].rgb[..., ::-1])
+    cam.write_text(json.dumps(views[0].camera.to_json()))
+    argv = ["predict", str(image), "--camera", str(cam), "--object", "mug", "--weights", "kosnet-kp7-small"]
+    docs = {}
+    for zoom in ("off", "1.5"):
+        assert main([*argv, "--zoom", zoom]) == 0
+        docs[zoom] = json.loads(capsys.readouterr().out)["detections"]
+    assert len(docs["off"]) >= 1 and len(docs["1.5"]) == len(docs["off"])
+    assert docs["off"][0]["radius_px"] != docs["1.5"][0]["radius_px"]  # a second look was pooled in
+    for bad in ("0.5", "big"):
+        assert main([*argv, "--zoom", bad]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and "zoom" in err, err

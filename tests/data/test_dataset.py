@@ -120,3 +120,51 @@ def test_import_kosnet_data_is_light():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_zoom_augmentation_crops_about_an_instance_and_labels_in_the_crop_camera(dataset_root):
+    from kosnet.data.augment import AugmentConfig
+
+    root, truth = dataset_root
+    plain = AugmentConfig(blur_p=0.0, noise_p=0.0, channel_swap_p=0.0)
+    zoomed = AugmentConfig(blur_p=0.0, noise_p=0.0, channel_swap_p=0.0, zoom_p=1.0, zoom_range=(1.5, 2.0))
+    a = BopKosDataset(root, input_size=(64, 48), uncertainty="fd", augment=plain, seed=2)
+    b = BopKosDataset(root, input_size=(64, 48), uncertainty="fd", augment=zoomed, seed=2)
+    for index in range(len(a)):
+        cam_a, cam_b = a.input_view(index)[1], b.input_view(index)[1]
+        assert cam_b.fx / cam_a.fx == pytest.approx(cam_b.fy / cam_a.fy)
+        assert 1.5 <= cam_b.fx / cam_a.fx <= 2.0
+        rec = b.record(index)
+        s = b[index]
+        for block, obj in enumerate(truth["models"]):
+            T = truth["poses"][(rec.scene_id, rec.im_id)][block]
+            kos = kos_from_pose(T, cam_b, obj)
+            c = to_output_cells(kos.center_px, 8)
+            if not (0 <= c[0] <= 7 and 0 <= c[1] <= 5):
+                continue  # the crop cut this instance's centre off
+            centre = s["keypoints"][2 * block].numpy()
+            i, j = np.unravel_index(np.argmax(centre), centre.shape)
+            assert abs(j - c[0]) <= 0.5 + 1e-9 and abs(i - c[1]) <= 0.5 + 1e-9
+    # Reproducible per (seed, epoch, index), and different in the next epoch.
+    b2 = BopKosDataset(root, input_size=(64, 48), uncertainty="fd", augment=zoomed, seed=2)
+    torch.testing.assert_close(b[1]["image"], b2[1]["image"], rtol=0, atol=0)
+    b2.set_epoch(1)
+    assert b2.input_view(1)[1] != b.input_view(1)[1]
+    # Without the zoom the samples are the letterboxed ones, as before the zoom existed.
+    again = BopKosDataset(root, input_size=(64, 48), augment=plain)
+    torch.testing.assert_close(a[1]["image"], again[1]["image"])
+
+
+def test_bad_zoom_settings_name_the_field():
+    from kosnet.data.augment import AugmentConfig
+    from kosnet.errors import KosnetError
+
+    for kwargs, field in (
+        ({"zoom_p": 2.0}, "augment.zoom_p"),
+        ({"zoom_range": (0.5, 2.0)}, "augment.zoom_range"),
+        ({"zoom_range": "big"}, "augment.zoom_range"),
+        ({"zoom_jitter": 0.9}, "augment.zoom_jitter"),
+    ):
+        with pytest.raises(KosnetError) as err:
+            AugmentConfig(**kwargs)
+        assert err.value.field == field

@@ -205,3 +205,19 @@ def test_blur_sigma_reaches_the_dataset_and_bad_values_are_one_line_errors(tmp_p
         assert cli.run(_parse([*argv, "--out", str(tmp_path / "bad"), "--blur-sigma", bad])) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and "blur_sigma" in err, err
+
+
+def test_zoom_flags_reach_the_dataset_and_bad_values_are_one_line_errors(tmp_path, fake_dataset, capsys):
+    from kosnet.data.augment import AugmentConfig
+
+    argv = ["--data", "d", "--out", str(tmp_path / "o"), "--steps", "1", "--batch-size", "2"]
+    argv += ["--input-size", "32x32", "--no-progress"]
+    zoom = ["--zoom-p", "0.5", "--zoom-range", "1.2,1.8", "--blur-sigma", "0.1,0.64"]
+    assert cli.run(_parse([*argv, *zoom])) == 0
+    expected = AugmentConfig(blur_sigma_range=(0.1, 0.64), zoom_p=0.5, zoom_range=(1.2, 1.8))
+    assert fake_dataset[-1]["augment"] == expected
+    for flag, bad, field in (("--zoom-p", "1.5", "zoom_p"), ("--zoom-range", "0.5,2", "zoom_range"),
+                             ("--zoom-range", "x", "zoom_range")):
+        assert cli.run(_parse([*argv, "--out", str(tmp_path / "bad"), flag, bad])) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.count("\n") == 0 and field in err, err

@@ -1,0 +1,154 @@
+"""Zoomed second looks: crop around a detection, run the network again, pool what it saw.
+
+A crop that scales the image by s about a detection's centre is a camera of its own,
+K_crop = A K with A = [[s_x, 0, t_x], [0, s_y, t_y]] (pixels of the original image to pixels of the
+crop, OpenCV's pixel-centre convention; :func:`kosnet.data.crop.zoom_crop` makes the crop). It sees
+the same rays as the original camera, so the KOS angles (the viewpoint and the in-plane angles, which
+depend only on the viewing ray and the rotation) are the same quantities in both: histograms from the
+crop pool bin by bin with those of the original look, and pixels map back through A^-1.
+
+At the training resolution of the ``small`` networks (128x128, output stride 8) a mug 0.7 m away has a
+bounding circle of about 2 output cells; a look magnified 1.4-1.8 times gives the angle and circle heads
+more cells to work with (docs/decoding.md has the measurements). Pooling: centres and north points are
+averaged, radii by their geometric mean, histograms by the mean of the normalised histograms (a linear
+opinion pool: it never makes a histogram sharper than its sharpest look, so calibration survives), and
+covariances by their mean (the looks see the same pixels, so their errors are not independent and the
+mean is not divided by the number of looks).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from kosnet.errors import KosnetError, field_error
+from kosnet.schema import Detection
+
+__all__ = ["ZoomConfig", "crop_to_original", "pool_detections", "look_scales"]
+
+
+@dataclass(frozen=True)
+class ZoomConfig:
+    """Second looks at each KOSNet detection (off by default: ``zooms=()``).
+
+    Attributes:
+        zooms: magnifications of the extra looks, relative to the network input (1.4: the object appears
+            1.4 times larger than in the letterboxed image). Each is > 1.
+        max_radius_px: a look magnifies a detection's bounding circle to at most this radius, in
+            network-input pixels (beyond the sizes seen in training the network reads radii short).
+        min_gain: a look whose magnification would come out below this (a detection already near
+            ``max_radius_px``) is skipped.
+        gate_cells: a detection in the crop is the same object when its centre lies within this many
+            output cells of the crop's centre, or half its radius, whichever is larger.
+    """
+
+    zooms: tuple[float, ...] = ()
+    max_radius_px: float = 40.0
+    min_gain: float = 1.05
+    gate_cells: float = 1.0
+
+    def __post_init__(self) -> None:
+        try:
+            if isinstance(self.zooms, (str, bytes)):
+                raise TypeError
+            zooms = tuple(float(z) for z in self.zooms)
+        except (TypeError, ValueError):
+            raise field_error(KosnetError, "zoom.zooms", "a list of magnifications > 1", self.zooms) from None
+        for k, z in enumerate(zooms):
+            if not math.isfinite(z) or z <= 1.0 or z > 8.0:
+                raise field_error(KosnetError, f"zoom.zooms[{k}]", "a magnification in (1, 8]", z)
+        object.__setattr__(self, "zooms", zooms)
+        for name, lo in (("max_radius_px", 1.0), ("min_gain", 1.0), ("gate_cells", 0.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
+                raise field_error(KosnetError, f"zoom.{name}", f"a finite number >= {lo}", v)
+            object.__setattr__(self, name, float(v))
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.zooms)
+
+
+def look_scales(radius_input_px: float, config: ZoomConfig) -> list[float]:
+    """The magnifications of one detection's extra looks (relative to the network input), capped so that
+    its bounding circle (``radius_input_px`` in the network input) stays within ``max_radius_px``;
+    looks below ``min_gain`` and repeats are dropped."""
+    out: list[float] = []
+    cap = config.max_radius_px / max(float(radius_input_px), 1e-6)
+    for z in config.zooms:
+        s = min(z, cap)
+        if s >= config.min_gain and all(abs(s - t) > 1e-3 for t in out):
+            out.append(s)
+    return out
+
+
+def crop_to_original(det: Detection, A: np.ndarray) -> Detection:
+    """A detection in a crop's camera, mapped back to the image that ``A`` (from
+    :func:`kosnet.data.crop.zoom_crop`) cropped.
+
+    Pixels map through A^-1 and covariances by its linear part; the radius divides by the mean scale.
+    The pose (the same in both cameras: they share their rays) is dropped; pool, then recompute it.
+    """
+    A = np.asarray(A, dtype=np.float64)
+    L_inv = np.linalg.inv(A[:, :2])
+    s = math.sqrt(abs(float(np.linalg.det(A[:, :2]))))
+
+    def px(p: np.ndarray | None) -> np.ndarray | None:
+        return None if p is None else L_inv @ (np.asarray(p, dtype=np.float64) - A[:, 2])
+
+    def cov(c: np.ndarray | None) -> np.ndarray | None:
+        return None if c is None else L_inv @ np.asarray(c, dtype=np.float64) @ L_inv.T
+
+    return replace(
+        det,
+        center_px=px(det.center_px),
+        center_cov_px2=cov(det.center_cov_px2),
+        north_px=px(det.north_px),
+        north_cov_px2=cov(det.north_cov_px2),
+        radius_px=det.radius_px / s,
+        radius_std_px=det.radius_std_px / s,
+        cam_from_object=None,
+        pose_covariance=None,
+    )
+
+
+def _pool_hist(hists: Sequence[np.ndarray], field: str) -> np.ndarray:
+    sizes = {h.size for h in hists}
+    if len(sizes) != 1:
+        raise field_error(KosnetError, field, "histograms of one size in every look", sorted(sizes))
+    return np.mean([h / max(float(h.sum()), 1e-300) for h in hists], axis=0)
+
+
+def pool_detections(looks: Sequence[Detection]) -> Detection:
+    """One detection from several looks at the same object, all in the same camera (module docstring).
+
+    The first look's object and score are kept; the pose is dropped (recompute it from the pooled
+    quantities). A north point is pooled from the looks that saw one.
+
+    Raises:
+        KosnetError: no looks, or looks at different objects.
+    """
+    if not looks:
+        raise KosnetError("looks: expected at least one detection", field="looks")
+    names = {d.object for d in looks}
+    if len(names) != 1:
+        raise field_error(KosnetError, "looks", "detections of one object", sorted(names))
+    base = looks[0]
+    norths = [d for d in looks if d.north_px is not None and d.north_cov_px2 is not None]
+    return replace(
+        base,
+        center_px=np.mean([d.center_px for d in looks], axis=0),
+        center_cov_px2=np.mean([d.center_cov_px2 for d in looks], axis=0),
+        radius_px=float(np.exp(np.mean([math.log(d.radius_px) for d in looks]))),
+        radius_std_px=float(np.mean([d.radius_std_px for d in looks])),
+        elevation_hist=_pool_hist([d.elevation_hist for d in looks], "elevation_hist"),
+        azimuth_hist=_pool_hist([d.azimuth_hist for d in looks], "azimuth_hist"),
+        inplane_x_hist=_pool_hist([d.inplane_x_hist for d in looks], "inplane_x_hist"),
+        north_px=np.mean([d.north_px for d in norths], axis=0) if norths else None,
+        north_cov_px2=np.mean([d.north_cov_px2 for d in norths], axis=0) if norths else None,
+        cam_from_object=None,
+        pose_covariance=None,
+    )

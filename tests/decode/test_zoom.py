@@ -1,0 +1,189 @@
+"""Zoomed second looks: crop geometry against cv2.projectPoints, the map back, pooling, the Predictor path."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from kosnet.data.crop import zoom_crop
+from kosnet.decode.zoom import ZoomConfig, crop_to_original, look_scales, pool_detections
+from kosnet.errors import KosnetError, WeightsError
+from kosnet.geometry import kos_from_pose
+from kosnet.objects import load_object
+from kosnet.schema import Detection
+from tests.helpers import default_camera, random_pose_in_view
+
+
+def _project_cv2(points, camera):
+    uv, _ = cv2.projectPoints(points, np.zeros(3), np.zeros(3), camera.K, None)
+    return uv.reshape(-1, 2)
+
+
+@pytest.mark.parametrize("scale", [0.3, 0.8, 1.0, 1.7])
+def test_crop_camera_sees_points_where_the_affine_map_puts_them(scale):
+    cam = default_camera(200, 150, 180.0)
+    rng = np.random.default_rng(1)
+    pts = np.column_stack([rng.uniform(-0.3, 0.3, 20), rng.uniform(-0.2, 0.2, 20), rng.uniform(0.6, 1.5, 20)])
+    image = np.zeros((150, 200, 3), np.uint8)
+    centre = np.array([120.3, 61.7])
+    _, crop_cam, A = zoom_crop(image, cam, centre, scale, (64, 48))
+    expected = _project_cv2(pts, cam) @ A[:, :2].T + A[:, 2]
+    np.testing.assert_allclose(_project_cv2(pts, crop_cam), expected, atol=1e-9)
+    np.testing.assert_allclose(A[:, :2] @ centre + A[:, 2], [31.5, 23.5], atol=1e-9)  # onto the middle
+
+
+@pytest.mark.parametrize("scale", [0.5, 1.0, 2.0])
+def test_crop_shows_image_content_at_the_mapped_pixel(scale):
+    """A bright blob at pixel p of the image lands at A p in the crop (its intensity centroid)."""
+    cam = default_camera(160, 120, 150.0)
+    ys, xs = np.mgrid[0:120, 0:160]
+    p = np.array([97.0, 44.0])
+    blob = np.exp(-((xs - p[0]) ** 2 + (ys - p[1]) ** 2) / (2 * 3.0**2))
+    image = np.repeat((255 * blob)[..., None], 3, axis=2).astype(np.uint8)
+    crop, _, A = zoom_crop(image, cam, np.array([90.0, 50.0]), scale, (64, 64))
+    w = crop[..., 0].astype(np.float64)
+    cy, cx = np.mgrid[0:64, 0:64]
+    centroid = np.array([(w * cx).sum(), (w * cy).sum()]) / w.sum()
+    np.testing.assert_allclose(centroid, A[:, :2] @ p + A[:, 2], atol=0.15 * max(scale, 1.0))
+
+
+def test_a_detection_in_the_crop_maps_back_to_the_original_kos_exactly():
+    mug = load_object("mug")
+    cam = default_camera(320, 240, 300.0)
+    T = random_pose_in_view(np.random.default_rng(3), (0.5, 0.9))
+    truth = kos_from_pose(T, cam, mug)
+    _, crop_cam, A = zoom_crop(np.zeros((240, 320, 3), np.uint8), cam, truth.center_px + 2.0, 1.6, (128, 128))
+    seen = kos_from_pose(T, crop_cam, mug)
+    h = np.ones(72)
+    det = Detection(
+        object="mug", score=0.9, center_px=seen.center_px, center_cov_px2=np.eye(2) * 2.56,
+        radius_px=seen.radius_px, radius_std_px=1.6, elevation_hist=np.ones(36), azimuth_hist=h,
+        inplane_x_hist=h, north_px=seen.north_px, north_cov_px2=np.eye(2) * 2.56,
+    )
+    back = crop_to_original(det, A)
+    np.testing.assert_allclose(back.center_px, truth.center_px, atol=1e-9)
+    np.testing.assert_allclose(back.north_px, truth.north_px, atol=1e-9)
+    assert back.radius_px == pytest.approx(truth.radius_px, rel=1e-12)
+    np.testing.assert_allclose(back.center_cov_px2, np.eye(2), atol=1e-12)
+    assert back.radius_std_px == pytest.approx(1.0) and back.cam_from_object is None
+
+
+def _det(center, radius, az_peak, north=None, obj="mug"):
+    az = np.full(72, 0.01)
+    az[az_peak] = 1.0
+    cov = None if north is None else np.eye(2)
+    return Detection(
+        object=obj, score=0.8, center_px=np.array(center, float), center_cov_px2=np.eye(2),
+        radius_px=radius, radius_std_px=0.5, elevation_hist=np.ones(36), azimuth_hist=az,
+        inplane_x_hist=np.ones(72), north_px=None if north is None else np.array(north, float),
+        north_cov_px2=cov,
+    )
+
+
+def test_pooling_averages_pixels_takes_the_geometric_mean_radius_and_a_linear_pool():
+    a, b = _det([10, 20], 20.0, 5, north=[10, 10]), _det([12, 22], 45.0, 7)
+    pooled = pool_detections([a, b])
+    np.testing.assert_allclose(pooled.center_px, [11, 21])
+    assert pooled.radius_px == pytest.approx(30.0)
+    np.testing.assert_allclose(pooled.north_px, [10, 10])  # only the look that saw one
+    ha, hb = a.azimuth_hist / a.azimuth_hist.sum(), b.azimuth_hist / b.azimuth_hist.sum()
+    np.testing.assert_allclose(pooled.azimuth_hist, 0.5 * (ha + hb))
+    assert pooled.azimuth_hist.max() <= max(ha.max(), hb.max())  # never sharper than the sharpest look
+    assert pooled.score == a.score and pooled.cam_from_object is None
+    one = pool_detections([a])
+    np.testing.assert_allclose(one.azimuth_hist, ha)
+    assert one.radius_px == pytest.approx(a.radius_px)
+
+
+def test_pooling_refuses_nothing_and_mixed_objects():
+    with pytest.raises(KosnetError, match="looks"):
+        pool_detections([])
+    with pytest.raises(KosnetError, match="one object"):
+        pool_detections([_det([0, 0], 5.0, 0), _det([0, 0], 5.0, 0, obj="plate")])
+
+
+def test_look_scales_cap_the_radius_and_drop_small_gains():
+    cfg = ZoomConfig((1.3, 1.6, 2.0), max_radius_px=32.0)
+    assert look_scales(10.0, cfg) == [1.3, 1.6, 2.0]
+    assert look_scales(20.0, cfg) == [1.3, 1.6]  # 2.0 and 1.6 both cap at 1.6: one look
+    assert look_scales(31.0, cfg) == []  # 32 / 31 < min_gain
+    assert look_scales(10.0, ZoomConfig()) == []
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "field"),
+    [
+        ({"zooms": (0.5,)}, "zoom.zooms[0]"),
+        ({"zooms": (1.5, math.nan)}, "zoom.zooms[1]"),
+        ({"zooms": "1.5"}, "zoom.zooms"),
+        ({"zooms": 3}, "zoom.zooms"),
+        ({"max_radius_px": -1.0}, "zoom.max_radius_px"),
+        ({"min_gain": True}, "zoom.min_gain"),
+    ],
+)
+def test_bad_zoom_settings_name_the_field(kwargs, field):
+    with pytest.raises(KosnetError) as err:
+        ZoomConfig(**kwargs)
+    assert err.value.field == field
+
+
+def _sidecar_with(tmp_path, settings):
+    import json
+    import shutil
+
+    from kosnet.decode.predictor import resolve_weights
+
+    src = resolve_weights("kosnet-kp7-small")
+    dst = tmp_path / "zoomed.safetensors"
+    shutil.copy(src, dst)
+    meta = json.loads(src.with_suffix(".json").read_text())
+    meta["zoom"] = settings
+    dst.with_suffix(".json").write_text(json.dumps(meta))
+    return dst
+
+
+def test_bad_sidecar_zoom_settings_name_the_field(tmp_path):
+    from kosnet.decode.predictor import Predictor
+
+    with pytest.raises(WeightsError) as err:
+        Predictor(_sidecar_with(tmp_path, {"zoomz": [1.5]}))
+    assert err.value.field == "zoom.zoomz"
+    with pytest.raises(WeightsError) as err:
+        Predictor(_sidecar_with(tmp_path, {"zooms": [0.9]}))
+    assert err.value.field == "zoom.zooms[0]"
+
+
+@pytest.fixture(scope="module")
+def mug_scene():
+    """A rendered 256x192 image of the mug 0.8 m away (the network letterboxes it to 128x96)."""
+    from kosnet.render import Renderer, Scene, SceneObject
+    from tests.helpers import look_at_pose
+
+    mug = load_object("mug")
+    cam = default_camera(256, 192, 230.0)
+    T = look_at_pose(np.array([0.6, -0.5, 0.5]), 0.8)
+    scene = Scene(objects=[SceneObject(mug, T, color=mug.color)], background=(0.35, 0.4, 0.45))
+    image = Renderer(cam).render(scene).rgb
+    return image, cam, T
+
+
+def test_predictor_pools_zoomed_looks_in_the_original_camera(mug_scene, tmp_path):
+    from kosnet.decode.predictor import Predictor
+
+    image, cam, T = mug_scene
+    plain = Predictor("kosnet-kp7-small", zoom=ZoomConfig()).predict(image, cam, objects=["mug"])
+    zoomed = Predictor(_sidecar_with(tmp_path, {"zooms": [1.5], "max_radius_px": 40})).predict(
+        image, cam, objects=["mug"]
+    )
+    (d0,) = plain.view.detections
+    (d1,) = zoomed.view.detections
+    truth = kos_from_pose(T, cam, load_object("mug"))
+    # Both looks found the mug: the pooled detection is near the truth, in the original camera's pixels,
+    # and differs from the single look (a second look was pooled in).
+    for det in (d0, d1):
+        assert np.linalg.norm(det.center_px - truth.center_px) < 4.0
+        assert det.radius_px == pytest.approx(truth.radius_px, rel=0.15)
+        assert np.linalg.norm(det.cam_from_object[:3, 3] - T[:3, 3]) < 0.1
+    assert abs(d1.radius_px - d0.radius_px) > 1e-6
+    assert d1.azimuth_hist.sum() == pytest.approx(1.0)  # pooled histograms are normalised
