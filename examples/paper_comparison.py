@@ -37,6 +37,12 @@ def main(argv: list[str] | None = None) -> int:
         "--crossings", action="store_true", help="decode KP7 with its box-crossing azimuth evidence"
     )
     parser.add_argument(
+        "--zoom",
+        default="auto",
+        metavar="auto|off|Z1,Z2",
+        help="second looks through magnified crops (auto: each network's sidecar setting)",
+    )
+    parser.add_argument(
         "--seed", type=int, default=777, help="seed of the tiny test set rendered when DATA is omitted"
     )
     args = parser.parse_args(argv)
@@ -55,6 +61,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from kosnet.data.bop import BopDataset
     from kosnet.decode.evaluation import evaluate
     from kosnet.decode.predictor import Predictor
+    from kosnet.decode.zoom import parse_zoom
     from kosnet.metrics.plots import plot_accuracy_curves
 
     data = args.data
@@ -83,7 +90,8 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from dataclasses import replace
 
     for weights in args.weights.split(","):
-        predictor = Predictor(weights)  # the decoder settings of its sidecar, then these flags
+        # the decoder settings of its sidecar, then these flags
+        predictor = Predictor(weights, zoom=parse_zoom(args.zoom))
         predictor.decode_config = replace(
             predictor.decode_config, use_north_arm=not args.no_north_arm, use_crossings=args.crossings
         )

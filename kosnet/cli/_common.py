@@ -96,21 +96,6 @@ def add_zoom_argument(p: Any) -> None:
 
 def zoom_from_args(args: Any) -> Any:
     """``--zoom`` as a :class:`~kosnet.decode.zoom.ZoomConfig`, or None for the sidecar's setting."""
-    from kosnet.decode.zoom import ZoomConfig
-    from kosnet.errors import KosnetError, field_error
+    from kosnet.decode.zoom import parse_zoom
 
-    text = str(getattr(args, "zoom", "auto")).strip().lower()
-    if text == "auto":
-        return None
-    if text == "off":
-        return ZoomConfig()
-    try:
-        zooms = tuple(float(v) for v in text.split(","))
-    except ValueError:
-        raise field_error(
-            KosnetError, "zoom", "auto, off or magnifications like 1.4,1.8", args.zoom
-        ) from None
-    try:
-        return ZoomConfig(zooms=zooms)
-    except KosnetError as err:
-        raise field_error(KosnetError, "zoom", "magnifications in (1, 8], like 1.4,1.8", args.zoom) from err
+    return parse_zoom(getattr(args, "zoom", "auto"))

@@ -50,7 +50,9 @@ class DecodeConfig:
         center_threshold: minimum centre belief for a detection.
         north_threshold: minimum north belief for a north point.
         max_detections: per object and image.
-        nms_cells: suppression radius of centre peaks.
+        nms_cells: suppression radius of centre peaks (1: objects two cells apart are both found; 2
+            lost 6 of 325 validation instances of the shipped KP7 network, side by side, and found no
+            false detection fewer).
         keypoint_sigma_cells: the fixed sigma of the keypoint target blobs (subtracted from measured spreads).
         ring_sigma_cells: the radial sigma of the bounding-circle target ring.
         min_center_std_px: floor of the centre's standard deviation, pixels.
@@ -68,7 +70,7 @@ class DecodeConfig:
     center_threshold: float = 0.15
     north_threshold: float = 0.1
     max_detections: int = 8
-    nms_cells: int = 2
+    nms_cells: int = 1
     keypoint_sigma_cells: float = 1.0
     ring_sigma_cells: float = 0.75
     min_center_std_px: float = 0.75

@@ -27,7 +27,7 @@ import numpy as np
 from kosnet.errors import KosnetError, field_error
 from kosnet.schema import Detection
 
-__all__ = ["ZoomConfig", "crop_to_original", "pool_detections", "look_scales"]
+__all__ = ["ZoomConfig", "parse_zoom", "crop_to_original", "pool_detections", "look_scales"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,28 @@ class ZoomConfig:
     @property
     def enabled(self) -> bool:
         return bool(self.zooms)
+
+
+def parse_zoom(text: str, field: str = "zoom") -> ZoomConfig | None:
+    """``"auto"`` -> None (the weights' sidecar setting), ``"off"`` -> no second looks,
+    ``"1.4,1.8"`` -> those magnifications (with the other defaults).
+
+    Raises:
+        KosnetError: naming ``field`` for anything else.
+    """
+    value = str(text).strip().lower()
+    if value == "auto":
+        return None
+    if value == "off":
+        return ZoomConfig()
+    try:
+        zooms = tuple(float(v) for v in value.split(","))
+    except ValueError:
+        raise field_error(KosnetError, field, "auto, off or magnifications like 1.4,1.8", text) from None
+    try:
+        return ZoomConfig(zooms=zooms)
+    except KosnetError as err:
+        raise field_error(KosnetError, field, "magnifications in (1, 8], like 1.4,1.8", text) from err
 
 
 def look_scales(radius_input_px: float, config: ZoomConfig) -> list[float]:

@@ -265,3 +265,16 @@ def test_radius_of_a_blurred_ring_is_unbiased(width):
         (det,) = decode_kosnet(maps, [mug], CAM)
         errors.append(det.radius_px / kos_from_pose(T, CAM, mug).radius_px - 1.0)
     assert np.max(np.abs(errors)) < 0.01, errors
+
+
+def test_two_mugs_two_cells_apart_are_both_detected():
+    """Centre peaks two output cells (16 px) apart are two objects, not one blob (nms_cells=1)."""
+    mug = load_object("mug")
+    poses = [mug_pose(distance=0.8, shift=(-0.02, 0.0)), mug_pose(distance=0.8, shift=(0.06, 0.0))]
+    maps, objs = oracle_maps([(mug, T) for T in poses])
+    centres = sorted(kos_from_pose(T, CAM, mug).center_px[0] for T in poses)
+    np.testing.assert_allclose(centres, [59.5, 75.5], atol=0.1)  # cells 7 and 9 of row 7.5
+    assert len(decode_kosnet(maps, objs, CAM, DecodeConfig(nms_cells=2))) == 1  # the old radius merged them
+    dets = decode_kosnet(maps, objs, CAM)
+    assert len(dets) == 2
+    np.testing.assert_allclose(sorted(d.center_px[0] for d in dets), centres, atol=1.0)

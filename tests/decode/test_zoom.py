@@ -187,3 +187,15 @@ def test_predictor_pools_zoomed_looks_in_the_original_camera(mug_scene, tmp_path
         assert np.linalg.norm(det.cam_from_object[:3, 3] - T[:3, 3]) < 0.1
     assert abs(d1.radius_px - d0.radius_px) > 1e-6
     assert d1.azimuth_hist.sum() == pytest.approx(1.0)  # pooled histograms are normalised
+
+
+def test_parse_zoom_reads_auto_off_and_magnifications():
+    from kosnet.decode.zoom import parse_zoom
+
+    assert parse_zoom("auto") is None
+    assert parse_zoom("OFF") == ZoomConfig() and not parse_zoom("off").enabled
+    assert parse_zoom("1.4,1.8").zooms == (1.4, 1.8)
+    for bad in ("big", "0.9", "1.5,"):
+        with pytest.raises(KosnetError) as err:
+            parse_zoom(bad, field="--zoom")
+        assert err.value.field == "--zoom"
