@@ -2,6 +2,10 @@
 
 Maps are the real training targets of a 128x128 image with 1 to 3 mugs (an oracle network), so the
 decoder does the work it does on a trained network's output.
+
+The ``predict`` rows time the whole ``Predictor.predict`` of the shipped KP7 network on a rendered
+128x128 image of three mugs, with one look (the baseline) and with the second looks of
+:mod:`kosnet.decode.zoom`, in turn, so that drifting load hits both alike.
 """
 
 from __future__ import annotations
@@ -56,7 +60,52 @@ def run(quick: bool = False) -> list[dict]:
                 "p90_ms": 1000 * sorted(times)[int(0.9 * len(times))],
             }
         )
+    rows.extend(_predict_rows(quick))
     return rows
+
+
+def _predict_rows(quick: bool) -> list[dict]:
+    import numpy as np
+
+    from kosnet.decode.predictor import Predictor
+    from kosnet.decode.zoom import ZoomConfig
+    from kosnet.geometry import CameraIntrinsics
+    from kosnet.geometry.kos import viewpoint_vector
+    from kosnet.objects import load_object
+    from kosnet.render import Renderer, Scene, SceneObject
+
+    cam = CameraIntrinsics(154.0, 154.0, 63.5, 63.5, 128, 128)
+    mug = load_object("mug")
+    objects = []
+    for i, az in enumerate((0.5, 2.0, 4.0)):
+        z = -viewpoint_vector(az, 0.5)
+        x = np.cross(z, [0, 0, 1.0])
+        x /= np.linalg.norm(x)
+        T = np.eye(4)
+        T[:3, :3] = np.stack([x, np.cross(z, x), z], 1).T
+        T[:3, 3] = [-0.15 + 0.15 * i, 0.02 * i, 0.65]
+        objects.append(SceneObject(mug, T, color=mug.color))
+    image = Renderer(cam).render(Scene(objects=objects, background=(0.4, 0.42, 0.45))).rgb
+    configs = {"one look": ZoomConfig(), "zoom 1.4,1.8": ZoomConfig(zooms=(1.4, 1.8))}
+    predictors = {k: Predictor("kosnet-kp7-small", zoom=z) for k, z in configs.items()}
+    times: dict[str, list[float]] = {k: [] for k in configs}
+    found: dict[str, int] = {}
+    for _ in range(5 if quick else 30):
+        for key, predictor in predictors.items():
+            t = time.perf_counter()
+            found[key] = len(predictor.predict(image, cam).view.detections)
+            times[key].append(time.perf_counter() - t)
+    base = statistics.median(times["one look"])
+    return [
+        {
+            "name": "predict",
+            "looks": key,
+            "detections": found[key],
+            "median_ms": 1000 * statistics.median(t),
+            "ratio_to_one_look": statistics.median(t) / base,
+        }
+        for key, t in times.items()
+    ]
 
 
 if __name__ == "__main__":

@@ -103,3 +103,12 @@ def test_fold_rows_time_the_unfolded_and_folded_network_in_turn():
     row = _fold_ab("small", "kosnet-kp2", 64, "fp32", 2, time.perf_counter)
     assert row["kind"] == "fold" and row["unfolded_ms"] > 0 and row["folded_ms"] > 0
     assert row["speedup"] == row["unfolded_ms"] / row["folded_ms"]
+
+
+def test_predict_rows_time_one_look_beside_the_second_looks():
+    from benchmarks.bench_decode import _predict_rows
+
+    rows = _predict_rows(True)
+    assert [r["looks"] for r in rows] == ["one look", "zoom 1.4,1.8"]
+    assert rows[0]["detections"] == rows[1]["detections"] == 3  # the three rendered mugs
+    assert rows[0]["ratio_to_one_look"] == 1.0 and rows[1]["median_ms"] > 0
