@@ -10,10 +10,11 @@ crop pool bin by bin with those of the original look, and pixels map back throug
 At the training resolution of the ``small`` networks (128x128, output stride 8) a mug 0.7 m away has a
 bounding circle of about 2 output cells; a look magnified 1.4-1.8 times gives the angle and circle heads
 more cells to work with (docs/decoding.md has the measurements). Pooling: centres and north points are
-averaged, radii by their geometric mean, histograms by the mean of the normalised histograms (a linear
-opinion pool: it never makes a histogram sharper than its sharpest look, so calibration survives), and
-covariances by their mean (the looks see the same pixels, so their errors are not independent and the
-mean is not divided by the number of looks).
+averaged, radii by their median (in log: for two looks, their geometric mean), so that one look that
+misread the radius cannot drag the others with it, histograms by the mean of the normalised
+histograms (a linear opinion pool: it never makes a histogram sharper than its sharpest look, so
+calibration survives), and covariances by their mean (the looks see the same pixels, so their errors
+are not independent and the mean is not divided by the number of looks).
 """
 
 from __future__ import annotations
@@ -164,7 +165,7 @@ def pool_detections(looks: Sequence[Detection]) -> Detection:
         base,
         center_px=np.mean([d.center_px for d in looks], axis=0),
         center_cov_px2=np.mean([d.center_cov_px2 for d in looks], axis=0),
-        radius_px=float(np.exp(np.mean([math.log(d.radius_px) for d in looks]))),
+        radius_px=float(np.exp(np.median([math.log(d.radius_px) for d in looks]))),
         radius_std_px=float(np.mean([d.radius_std_px for d in looks])),
         elevation_hist=_pool_hist([d.elevation_hist for d in looks], "elevation_hist"),
         azimuth_hist=_pool_hist([d.azimuth_hist for d in looks], "azimuth_hist"),

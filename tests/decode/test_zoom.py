@@ -81,7 +81,7 @@ def _det(center, radius, az_peak, north=None, obj="mug"):
     )
 
 
-def test_pooling_averages_pixels_takes_the_geometric_mean_radius_and_a_linear_pool():
+def test_pooling_averages_pixels_takes_the_median_radius_and_a_linear_pool():
     a, b = _det([10, 20], 20.0, 5, north=[10, 10]), _det([12, 22], 45.0, 7)
     pooled = pool_detections([a, b])
     np.testing.assert_allclose(pooled.center_px, [11, 21])
@@ -91,6 +91,9 @@ def test_pooling_averages_pixels_takes_the_geometric_mean_radius_and_a_linear_po
     np.testing.assert_allclose(pooled.azimuth_hist, 0.5 * (ha + hb))
     assert pooled.azimuth_hist.max() <= max(ha.max(), hb.max())  # never sharper than the sharpest look
     assert pooled.score == a.score and pooled.cam_from_object is None
+    # Three looks: the median radius, so one misread look (5 px against 15) does not drag the others.
+    looks = [_det([10, 20], 5.0, 5), _det([10, 20], 15.0, 5), _det([10, 20], 15.5, 5)]
+    assert pool_detections(looks).radius_px == pytest.approx(15.0)
     one = pool_detections([a])
     np.testing.assert_allclose(one.azimuth_hist, ha)
     assert one.radius_px == pytest.approx(a.radius_px)

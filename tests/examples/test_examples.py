@@ -493,3 +493,29 @@ def test_network_examples_report_bad_input_in_one_line(name, argv, capsys):
     assert load_example(name).main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"{name}: error:") and "\n" not in err
+
+
+# ---- examples/zoom_looks.py --------------------------------------------------------------------------
+
+
+def test_zoom_looks_draws_every_look_of_the_shipped_network(tmp_path, capsys):
+    example = load_example("zoom_looks")
+    out = tmp_path / "looks.png"
+    assert example.main(["--weights", "kosnet-kp7-small", "--rows", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    import cv2
+
+    picture = cv2.imread(str(out))
+    assert picture is not None and picture.shape[0] > 200
+    rows = [line for line in printed.splitlines() if "first look r" in line]
+    assert 1 <= len(rows) <= 2 and all("x1.40 r" in line or "x1.4" in line for line in rows)
+
+
+def test_zoom_looks_refuses_bad_arguments(capsys, dope_weights):
+    example = load_example("zoom_looks")
+    for argv in (["--zoom", "off"], ["--rows", "0"], ["--weights", str(dope_weights)]):
+        with pytest.raises(SystemExit) as err:
+            example.main(argv)
+        assert err.value.code == 2
+    assert example.main(["--zoom", "0.5"]) == 2
+    assert "zoom" in capsys.readouterr().err
