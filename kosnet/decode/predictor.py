@@ -290,10 +290,10 @@ class Predictor:
                 obj = self.object_model(det.object)
                 north_arm = self.decode_config.use_north_arm
                 detections.append(to_original_camera(det, scale, pad, camera, obj, north_arm=north_arm))
-            if self.zoom_config.enabled:
-                detections = self._second_looks(image, camera, scale, detections)
         if objects is not None:
             detections = [d for d in detections if d.object in set(objects)]
+        if self.zoom_config.enabled and self.arch != "dope":
+            detections = self._second_looks(image, camera, scale, detections)
         view = View(
             camera=camera,
             world_from_camera=np.eye(4)
