@@ -128,3 +128,16 @@ def test_shipped_kp7_network_carries_its_validation_fitted_histogram_floor():
     best = min(fit, key=fit.get)
     floor = Predictor("kosnet-kp7-small").decode_config.hist_floor
     assert float(best) == meta["decode"]["hist_floor"] == floor
+
+
+def test_shipped_kp7_network_carries_the_second_looks_that_won_on_validation():
+    import json
+
+    from kosnet.decode.zoom import ZoomConfig
+
+    meta = json.loads(resolve_weights("kosnet-kp7-small").with_suffix(".json").read_text())
+    grid = meta["decode_fit"]["validation_zoom"]["results"]
+    best = max(grid, key=lambda r: 0.5 * (r["mug_add_auc"] + r["plate_adi_auc"]))
+    assert best["zooms"] and meta["zoom"] == {"zooms": best["zooms"], "max_radius_px": best["max_radius_px"]}
+    assert Predictor("kosnet-kp7-small").zoom_config == ZoomConfig(**meta["zoom"])
+    assert not Predictor("kosnet-small").zoom_config.enabled  # it did not help the KP2 network
