@@ -519,3 +519,20 @@ def test_zoom_looks_refuses_bad_arguments(capsys, dope_weights):
         assert err.value.code == 2
     assert example.main(["--zoom", "0.5"]) == 2
     assert "zoom" in capsys.readouterr().err
+
+
+# ---- examples/error_oracle.py ------------------------------------------------------------------------
+
+
+def test_error_oracle_scores_each_substitution(tmp_path, capsys):
+    example = load_example("error_oracle")
+    out = tmp_path / "oracle.json"
+    assert example.main(["--weights", "kosnet-kp7-small", "--zoom", "off", "--json", str(out)]) == 0
+    report = json.loads(out.read_text())["objects"]
+    assert set(report) == {"mug", "plate"}
+    for row in report.values():
+        for key in ("as decoded", "true distance", "true translation", "true rotation", "detected only"):
+            assert 0.0 <= row[key] <= 1.0
+        assert row["as decoded"] <= row["detected only"] + 1e-12  # misses only lower the AUC
+        assert row["true translation"] >= row["as decoded"] - 0.05
+    assert "true distance" in capsys.readouterr().out
