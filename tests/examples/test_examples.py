@@ -417,7 +417,10 @@ def test_azimuth_calibration_example_on_the_shipped_network(tmp_path, capsys, fd
     printed = capsys.readouterr().out
     assert "kosnet-kp7-small all" in printed and "coverage_90" in printed
     doc = json.loads((out / "azimuth_calibration.json").read_text())["kosnet-kp7-small"]
-    assert doc["hist_floor"] == pytest.approx(0.01)  # the sidecar's decoder setting
+    from kosnet.decode.predictor import Predictor
+
+    floor = Predictor("kosnet-kp7-small").decode_config.hist_floor
+    assert doc["hist_floor"] == pytest.approx(floor)  # the sidecar's decoder setting
     groups = doc["groups"]
     assert groups["all"]["n"] >= 1, "the shipped KP7 network should find the mug in these images"
     assert groups["clear"]["n"] + groups["ambiguous"]["n"] == groups["all"]["n"]  # all FD-labelled
@@ -425,15 +428,16 @@ def test_azimuth_calibration_example_on_the_shipped_network(tmp_path, capsys, fd
     assert all(0.0 <= v <= 1.0 for v in cov.values())
     assert [cov[str(lv)] for lv in example.LEVELS] == sorted(cov[str(lv)] for lv in example.LEVELS)
     assert (out / "azimuth_calibration.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # The raw histograms (the decoder's default floor) are sharper than the floored ones.
+    # --hist-floor replaces the sidecar's floor: a larger floor broadens the histograms.
     assert (
         example.main(
-            [str(fd_dataset), "--weights", "kosnet-kp7-small", "--out", str(out), "--hist-floor", "1e-6"]
+            [str(fd_dataset), "--weights", "kosnet-kp7-small", "--out", str(out), "--hist-floor", "0.05"]
         )
         == 0
     )
-    raw = json.loads((out / "azimuth_calibration.json").read_text())["kosnet-kp7-small"]["groups"]["all"]
-    assert raw["median_std_deg"] < groups["all"]["median_std_deg"]
+    broad = json.loads((out / "azimuth_calibration.json").read_text())["kosnet-kp7-small"]
+    assert broad["hist_floor"] == 0.05
+    assert broad["groups"]["all"]["median_std_deg"] > groups["all"]["median_std_deg"]
 
 
 def test_azimuth_calibration_example_refuses_dope_and_bad_flags(tmp_path, capsys, fd_dataset, dope_weights):
