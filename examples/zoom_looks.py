@@ -51,11 +51,9 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     import matplotlib.pyplot as plt
 
     from kosnet.data.bop import BopDataset
-    from kosnet.data.crop import zoom_crop
     from kosnet.data.dataset import letterbox
-    from kosnet.decode.evaluation import match_detections
     from kosnet.decode.predictor import Predictor
-    from kosnet.decode.zoom import ZoomConfig, crop_to_original, look_scales, parse_zoom
+    from kosnet.decode.zoom import ZoomConfig, parse_zoom, pool_detections
     from kosnet.geometry import kos_from_pose
 
     zoom = parse_zoom(args.zoom, field="zoom")
@@ -66,7 +64,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     one_look = Predictor(args.weights, zoom=ZoomConfig())
     if one_look.arch == "dope":
         parser.error("--weights: a KOSNet network; DOPE has no second looks")
-    pooled_predictor = Predictor(args.weights, zoom=zoom)
+    looker = Predictor(args.weights, zoom=zoom)
     data = args.data
     if data is None:
         import tempfile
@@ -85,11 +83,11 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     rec = dataset[args.index]
     image, camera = rec.load_rgb(), rec.camera
     first = one_look.predict(image, camera)
-    pooled = pooled_predictor.predict(image, camera)
     dets = sorted(first.view.detections, key=lambda d: -d.score)[: args.rows]
     if not dets:
         print("zoom_looks: the network found nothing in this image; try another --index")
         return 1
+    looks = looker.second_looks(image, camera, dets)  # the crops and picks that Predictor pools
     boxed, boxed_cam = letterbox(image, camera, one_look.input_size)
     _, scale, pad = camera.letterboxed(*one_look.input_size)
 
@@ -110,16 +108,12 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         ax.set_title(f"{det.object}: input, r {det.radius_px:.1f} px", fontsize=8)
         u, v = det.center_px
         line = [f"{det.object} at ({u:.0f}, {v:.0f}): first look r {det.radius_px:.2f}"]
-        for col, z in enumerate(look_scales(det.radius_px * scale, zoom), start=1):
-            crop, crop_cam, A = zoom_crop(image, camera, det.center_px, scale * z, one_look.input_size)
-            ax = axes[row][col]
-            ax.imshow(crop)
-            seen = [d for d in one_look.predict(crop, crop_cam).view.detections if d.object == det.object]
-            middle = (np.array(one_look.input_size) - 1) / 2.0
-            if seen:
-                best = min(seen, key=lambda d: float(np.linalg.norm(d.center_px - middle)))
-                _circle(ax, best.center_px, best.radius_px, "orange")
-                line.append(f"x{z:.2f} r {crop_to_original(best, A).radius_px:.2f}")
+        for col, look in enumerate(looks[row], start=1):
+            ax, z, A = axes[row][col], look.zoom, look.crop_from_image
+            ax.imshow(look.crop)
+            _circle(ax, look.detection.center_px, look.detection.radius_px, "orange")
+            line.append(f"x{z:.2f} r {look.in_image.radius_px:.2f}")
+            middle = (np.array(look.crop.shape[1::-1]) - 1) / 2.0
             for k in truths.get(det.object, []):
                 c = A[:, :2] @ k.center_px + A[:, 2]
                 if np.linalg.norm(c - middle) < 0.5 * k.radius_px * z * scale + 8:
@@ -128,14 +122,16 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         for k in truths.get(det.object, []):
             if np.linalg.norm(k.center_px - det.center_px) < max(0.5 * k.radius_px, 8.0):
                 _circle(axes[row][0], to_input(k.center_px), k.radius_px * scale, "lime", "--")
-        match = match_detections(list(pooled.view.detections), [(det, det.center_px, det.radius_px)])
-        if 0 in match:
-            line.append(f"pooled r {match[0].radius_px:.2f}")
+        if looks[row]:
+            pooled = pool_detections([det, *(look.in_image for look in looks[row])])
+            line.append(f"pooled r {pooled.radius_px:.2f}")
         near = [k for k in truths.get(det.object, []) if np.linalg.norm(k.center_px - det.center_px) < 8.0]
         if near:
             line.append(f"truth r {near[0].radius_px:.2f}")
         print(", ".join(line))
     for ax in axes.ravel():
+        if not ax.images:
+            ax.set_axis_off()  # a look that was capped away or found nothing
         ax.set_xticks([])
         ax.set_yticks([])
     fig.suptitle("second looks: detection (orange), truth (green, dashed)", fontsize=9)

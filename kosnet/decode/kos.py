@@ -21,6 +21,7 @@ from kosnet.decode.peaks import (
     polar_profile,
     sample_bilinear,
 )
+from kosnet.decode.zoom import crop_to_original
 from kosnet.errors import KosnetError
 from kosnet.geometry import CameraIntrinsics, KOSParams, kos_jacobian, pose_from_kos
 from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
@@ -428,23 +429,9 @@ def to_original_camera(
     (with ``north_arm`` as in :func:`gaussian_pose`).
     """
 
-    def px(p: np.ndarray | None) -> np.ndarray | None:
-        return None if p is None else (np.asarray(p) - np.asarray(pad) + 0.5) / scale - 0.5
-
-    def cov(c: np.ndarray | None) -> np.ndarray | None:
-        return None if c is None else np.asarray(c) / scale**2
-
-    out = replace(
-        det,
-        center_px=px(det.center_px),
-        center_cov_px2=cov(det.center_cov_px2),
-        north_px=px(det.north_px),
-        north_cov_px2=cov(det.north_cov_px2),
-        radius_px=det.radius_px / scale,
-        radius_std_px=det.radius_std_px / scale,
-        cam_from_object=None,
-        pose_covariance=None,
-    )
+    # The letterbox is a crop: u_in = scale (u + 0.5) - 0.5 + pad.
+    offset = 0.5 * scale - 0.5 + np.asarray(pad, dtype=np.float64)
+    out = crop_to_original(det, np.array([[scale, 0.0, offset[0]], [0.0, scale, offset[1]]]))
     if obj is not None and det.cam_from_object is not None:
         T, C = gaussian_pose(out, original, obj, north_arm=north_arm)
         out = replace(out, cam_from_object=T, pose_covariance=C)

@@ -27,6 +27,7 @@ from kosnet.schema import Detection, View
 __all__ = [
     "SHIPPED_WEIGHTS",
     "Prediction",
+    "Look",
     "Predictor",
     "resolve_weights",
     "validate_image",
@@ -110,6 +111,30 @@ def dope_as_detection(
     )
     T, C = gaussian_pose(det, camera, obj)
     return replace(det, cam_from_object=d.cam_from_object, pose_covariance=C)
+
+
+@dataclass(frozen=True)
+class Look:
+    """One second look at a detection (:meth:`Predictor.second_looks`).
+
+    Attributes:
+        zoom: its magnification relative to the network input.
+        crop: the (H, W, 3) uint8 crop the network saw.
+        crop_camera: the crop's intrinsics.
+        crop_from_image: (2, 3) map from image pixels to crop pixels.
+        detection: what the network found in the crop, in ``crop_camera`` (no pose).
+    """
+
+    zoom: float
+    crop: np.ndarray
+    crop_camera: CameraIntrinsics
+    crop_from_image: np.ndarray
+    detection: Detection
+
+    @property
+    def in_image(self) -> Detection:
+        """The detection mapped back to the image's camera (:func:`kosnet.decode.zoom.crop_to_original`)."""
+        return crop_to_original(self.detection, self.crop_from_image)
 
 
 @dataclass(frozen=True)
@@ -293,7 +318,7 @@ class Predictor:
         if objects is not None:
             detections = [d for d in detections if d.object in set(objects)]
         if self.zoom_config.enabled and self.arch != "dope":
-            detections = self._second_looks(image, camera, scale, detections)
+            detections = self._second_looks(image, camera, detections)
         view = View(
             camera=camera,
             world_from_camera=np.eye(4)
@@ -303,31 +328,41 @@ class Predictor:
         )
         return Prediction(view, maps, boxed_cam, scale, pad)
 
-    def _second_looks(
-        self, image: np.ndarray, camera: CameraIntrinsics, scale: float, detections: list[Detection]
-    ) -> list[Detection]:
-        """Pool each detection with what the network sees in magnified crops around it (``zoom``).
+    def second_looks(
+        self, image: np.ndarray, camera: CameraIntrinsics, detections: Sequence[Detection]
+    ) -> list[list[Look]]:
+        """Each detection's extra looks (``zoom``): the network run on magnified crops around it.
 
-        All crops of an image run as one batch. A crop's detection of the same object nearest the
-        crop's centre (within the gate) is a look; a detection with no look is returned unchanged.
+        All crops of an image run as one batch. In each crop, the detection of the same object nearest
+        the crop's centre (within half its radius, at least ``gate_cells``) is the look; a crop that
+        shows none gives no look.
+
+        Args:
+            image: the (H, W, 3) uint8 image the detections came from.
+            camera: its intrinsics.
+            detections: detections in that camera (``predict``'s first look).
+
+        Returns:
+            One list of :class:`Look` per detection, in ``zoom_config.zooms`` order (empty when the
+            detection is already too large to magnify, or the looks are off).
         """
         from kosnet.data.crop import zoom_crop
 
-        cfg, W, H = self.zoom_config, self.input_size[0], self.input_size[1]
-        jobs: list[tuple[int, np.ndarray, CameraIntrinsics]] = []
-        crops: list[np.ndarray] = []
+        cfg, size = self.zoom_config, self.input_size
+        scale = camera.letterboxed(*size)[1]
+        jobs: list[tuple[int, float, np.ndarray, CameraIntrinsics, np.ndarray]] = []
         for i, det in enumerate(detections):
             for z in look_scales(det.radius_px * scale, cfg):
-                crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, (W, H))
-                crops.append(crop)
-                jobs.append((i, A, crop_camera))
-        if not crops:
-            return detections
+                crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, size)
+                jobs.append((i, z, crop, crop_camera, A))
+        looks: list[list[Look]] = [[] for _ in detections]
+        if not jobs:
+            return looks
+        crops = [job[2] for job in jobs]
         maps = [m for b in range(0, len(crops), 16) for m in self.run_maps(crops[b : b + 16])]
-        looks: list[list[Detection]] = [[d] for d in detections]
-        middle = np.array([(W - 1) / 2.0, (H - 1) / 2.0])
+        middle = (np.array(size, dtype=np.float64) - 1.0) / 2.0
         gate_px = cfg.gate_cells * self.decode_config.stride
-        for (i, A, crop_camera), m in zip(jobs, maps, strict=True):
+        for (i, z, crop, crop_camera, A), m in zip(jobs, maps, strict=True):
             name = detections[i].object
             found = [
                 d
@@ -338,13 +373,19 @@ class Predictor:
                 continue
             best = min(found, key=lambda d: float(np.linalg.norm(d.center_px - middle)))
             if float(np.linalg.norm(best.center_px - middle)) <= max(0.5 * best.radius_px, gate_px):
-                looks[i].append(crop_to_original(best, A))
+                looks[i].append(Look(z, crop, crop_camera, A, best))
+        return looks
+
+    def _second_looks(
+        self, image: np.ndarray, camera: CameraIntrinsics, detections: list[Detection]
+    ) -> list[Detection]:
+        """Each detection pooled with its :meth:`second_looks`; one without looks is returned unchanged."""
         out = []
-        for det, seen in zip(detections, looks, strict=True):
-            if len(seen) == 1:
+        for det, seen in zip(detections, self.second_looks(image, camera, detections), strict=True):
+            if not seen:
                 out.append(det)
                 continue
-            pooled = pool_detections(seen)
+            pooled = pool_detections([det, *(look.in_image for look in seen)])
             try:
                 T, C = gaussian_pose(
                     pooled, camera, self.object_model(det.object), north_arm=self.decode_config.use_north_arm

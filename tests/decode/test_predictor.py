@@ -79,16 +79,21 @@ def test_decode_switches_reach_the_pose_in_the_original_camera():
     assert np.abs(poses[0] - poses[1]).max() > 0.05
 
 
-def _with_sidecar_decode(src, tmp_path, settings):
+def with_sidecar_entry(src, tmp_path, key, settings):
+    """A copy of the weights ``src`` whose sidecar has ``settings`` under ``key``."""
     import json
     import shutil
 
     dst = tmp_path / "calibrated.safetensors"
     shutil.copy(src, dst)
     meta = json.loads(src.with_suffix(".json").read_text())
-    meta["decode"] = settings
+    meta[key] = settings
     dst.with_suffix(".json").write_text(json.dumps(meta))
     return dst
+
+
+def _with_sidecar_decode(src, tmp_path, settings):
+    return with_sidecar_entry(src, tmp_path, "decode", settings)
 
 
 def test_sidecar_decode_settings_are_the_defaults_and_an_explicit_config_wins(random_weights, tmp_path):

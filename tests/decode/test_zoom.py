@@ -132,18 +132,10 @@ def test_bad_zoom_settings_name_the_field(kwargs, field):
 
 
 def _sidecar_with(tmp_path, settings):
-    import json
-    import shutil
-
     from kosnet.decode.predictor import resolve_weights
+    from tests.decode.test_predictor import with_sidecar_entry
 
-    src = resolve_weights("kosnet-kp7-small")
-    dst = tmp_path / "zoomed.safetensors"
-    shutil.copy(src, dst)
-    meta = json.loads(src.with_suffix(".json").read_text())
-    meta["zoom"] = settings
-    dst.with_suffix(".json").write_text(json.dumps(meta))
-    return dst
+    return with_sidecar_entry(resolve_weights("kosnet-kp7-small"), tmp_path, "zoom", settings)
 
 
 def test_bad_sidecar_zoom_settings_name_the_field(tmp_path):
@@ -202,3 +194,20 @@ def test_parse_zoom_reads_auto_off_and_magnifications():
         with pytest.raises(KosnetError) as err:
             parse_zoom(bad, field="--zoom")
         assert err.value.field == "--zoom"
+
+
+def test_second_looks_are_the_crops_and_picks_that_are_pooled(mug_scene):
+    from kosnet.decode.predictor import Predictor
+
+    image, cam, T = mug_scene
+    predictor = Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.5, 1.8)))
+    first = Predictor("kosnet-kp7-small", zoom=ZoomConfig()).predict(image, cam, objects=["mug"]).view
+    (looks,) = predictor.second_looks(image, cam, first.detections)
+    assert [look.zoom for look in looks] == [1.5, 1.8]
+    truth = kos_from_pose(T, cam, load_object("mug"))
+    for look in looks:
+        assert look.crop.shape == (128, 128, 3) and look.detection.cam_from_object is None
+        assert look.in_image.radius_px == pytest.approx(truth.radius_px, rel=0.15)
+    (pooled,) = predictor.predict(image, cam, objects=["mug"]).view.detections
+    expected = pool_detections([first.detections[0], *(look.in_image for look in looks)])
+    assert pooled.radius_px == pytest.approx(expected.radius_px)
