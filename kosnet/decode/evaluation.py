@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from kosnet.decode.predictor import Predictor
+from kosnet.errors import KosnetError
 from kosnet.geometry import kos_from_pose
 from kosnet.metrics import add, adi, auc, credible_set_contains, histogram_nll, rotation_error
 from kosnet.objects import ObjectModel
@@ -102,6 +103,24 @@ class EvalResult:
         contains = credible_set_contains(H, bins, 0.9)
         nll = histogram_nll(H, n, np.asarray(truth), True, 0.0, 2 * math.pi)
         return {"coverage_90": float(np.mean(contains)), "nll": float(np.mean(nll)), "n": len(hists)}
+
+    def radius_scale_fit(self, current: float = 1.0) -> tuple[float, int]:
+        """The :attr:`DecodeConfig.radius_scale` that would make the median decoded radius of the matched
+        instances (all objects together) equal the true one: ``current / (1 + median radius_pct / 100)``.
+
+        Args:
+            current: the ``radius_scale`` the evaluated predictor decoded with.
+
+        Returns:
+            (scale, number of matched instances it rests on).
+
+        Raises:
+            KosnetError: no matched instance to fit on.
+        """
+        pct = [v for r in self.objects.values() for v in r.budget.get("radius_pct", []) if math.isfinite(v)]
+        if not pct:
+            raise KosnetError("radius_scale: no matched detection to fit on", field="radius_scale")
+        return float(current) / (1.0 + float(np.median(pct)) / 100.0), len(pct)
 
     def to_json(self) -> dict[str, Any]:
         return {

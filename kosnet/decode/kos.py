@@ -22,7 +22,7 @@ from kosnet.decode.peaks import (
     sample_bilinear,
 )
 from kosnet.decode.zoom import crop_to_original
-from kosnet.errors import KosnetError
+from kosnet.errors import KosnetError, field_error
 from kosnet.geometry import CameraIntrinsics, KOSParams, kos_jacobian, pose_from_kos
 from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
 from kosnet.geometry.kos import inplane_z_from_north
@@ -60,6 +60,11 @@ class DecodeConfig:
         min_radius_std_px: floor of the radius's standard deviation, pixels.
         min_angle_std_rad: floor of an angle's standard deviation (half a bin: the targets' floor).
         hist_floor: added to every histogram value, so that a histogram is never all zero.
+        radius_scale: every decoded bounding-circle radius is multiplied by this (> 0): a per-network
+            calibration of the circle head, fitted on validation data as the median ratio of true to
+            decoded radius (:meth:`kosnet.decode.evaluation.EvalResult.radius_scale_fit`). The depth
+            is inversely proportional to the radius, so a radius read 1% long puts the object 1% too
+            near.
         use_north_arm: the MAP viewpoint also weighs the north point's arm length (docs/decoding.md).
         use_crossings: KP7's box crossings refine the azimuth histogram (docs/decoding.md). Off by
             default: with the shipped KP7 network's crossings (its handle point is within a cell only
@@ -78,8 +83,15 @@ class DecodeConfig:
     min_radius_std_px: float = 0.5
     min_angle_std_rad: float = math.radians(2.5)
     hist_floor: float = 1e-6
+    radius_scale: float = 1.0
     use_north_arm: bool = True
     use_crossings: bool = False
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.radius_scale, (int, float)) and math.isfinite(self.radius_scale)) or not (
+            self.radius_scale > 0
+        ):
+            raise field_error(KosnetError, "decode.radius_scale", "a finite number > 0", self.radius_scale)
 
 
 def histogram_mean_std(hist: np.ndarray, circular: bool, lo: float, hi: float) -> tuple[float, float]:
@@ -130,7 +142,8 @@ def _radius(circle: np.ndarray, x: float, y: float, cfg: DecodeConfig) -> tuple[
     ideal = _ideal_ring_var(cfg.ring_sigma_cells)
     std_px = math.sqrt(max(var - ideal, 0.0)) * cfg.stride
     r_cells = _fit_ring(circle, x, y, r_cells, cfg.ring_sigma_cells)
-    return r_cells * cfg.stride, max(std_px, cfg.min_radius_std_px)
+    k = cfg.radius_scale
+    return k * r_cells * cfg.stride, k * max(std_px, cfg.min_radius_std_px)
 
 
 RING_WIDTHS = (1.0, 1.25, 1.5, 2.0, 2.5, 3.0)

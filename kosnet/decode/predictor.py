@@ -182,7 +182,10 @@ def _sidecar_decode_config(meta: dict, stride: int, path: Path) -> DecodeConfig:
         if not ok:
             raise field_error(WeightsError, f"decode.{key}", f"a value like {default!r} ({path})", value)
         clean[key] = type(default)(value)
-    return DecodeConfig(stride=stride, **clean)
+    try:
+        return DecodeConfig(stride=stride, **clean)
+    except KosnetError as exc:
+        raise WeightsError(f"{exc} ({path})", field=exc.field) from None
 
 
 def _sidecar_zoom_config(meta: dict, path: Path) -> ZoomConfig:

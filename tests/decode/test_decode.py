@@ -267,6 +267,31 @@ def test_radius_of_a_blurred_ring_is_unbiased(width):
     assert np.max(np.abs(errors)) < 0.01, errors
 
 
+def test_radius_scale_multiplies_every_decoded_radius_and_moves_the_depth():
+    """DecodeConfig.radius_scale calibrates the circle head: radius and its std scale by k, depth by 1/k."""
+    from kosnet.decode.kos import DecodeConfig
+
+    mug = load_object("mug")
+    maps, objs = oracle_maps([(mug, mug_pose(distance=0.6))])
+    (plain,) = decode_kosnet(maps, objs, CAM)
+    (scaled,) = decode_kosnet(maps, objs, CAM, DecodeConfig(radius_scale=0.98))
+    assert scaled.radius_px == pytest.approx(0.98 * plain.radius_px, rel=1e-12)
+    assert scaled.radius_std_px == pytest.approx(0.98 * plain.radius_std_px, rel=1e-12)
+    np.testing.assert_allclose(scaled.center_px, plain.center_px)
+    z_plain, z_scaled = plain.cam_from_object[2, 3], scaled.cam_from_object[2, 3]
+    assert z_scaled / z_plain == pytest.approx(1 / 0.98, rel=2e-3)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
+def test_radius_scale_must_be_positive_and_finite(bad):
+    from kosnet.decode.kos import DecodeConfig
+    from kosnet.errors import KosnetError
+
+    with pytest.raises(KosnetError) as err:
+        DecodeConfig(radius_scale=bad)
+    assert err.value.field == "decode.radius_scale"
+
+
 def test_two_mugs_two_cells_apart_are_both_detected():
     """Centre peaks two output cells (16 px) apart are two objects, not one blob (nms_cells=1)."""
     mug = load_object("mug")

@@ -66,3 +66,20 @@ def test_symmetric_objects_have_no_azimuth_error():
     )
     e = kos_errors(det, k, T, CAM, plate)
     assert math.isnan(e["azimuth_deg"]) and e["axis_deg"] == pytest.approx(0.0, abs=1e-5)
+
+
+def test_radius_scale_fit_is_the_median_ratio_over_all_objects():
+    from kosnet.decode.evaluation import EvalResult, ObjectResult
+    from kosnet.errors import KosnetError
+
+    mug, plate = ObjectResult("mug", False), ObjectResult("plate", True)
+    for pct in (2.0, 4.0, math.nan):
+        mug.add_budget({"radius_pct": pct})
+    plate.add_budget({"radius_pct": 1.0})
+    result = EvalResult({"mug": mug, "plate": plate}, images=3, weights="w")
+    scale, n = result.radius_scale_fit()
+    assert n == 3 and scale == pytest.approx(1 / 1.02)  # median of 1, 2, 4 (NaN dropped)
+    assert result.radius_scale_fit(current=0.9)[0] == pytest.approx(0.9 / 1.02)
+    with pytest.raises(KosnetError) as err:
+        EvalResult({"mug": ObjectResult("mug", False)}, images=0, weights="w").radius_scale_fit()
+    assert err.value.field == "radius_scale"

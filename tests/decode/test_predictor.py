@@ -115,6 +115,7 @@ def test_sidecar_decode_settings_are_the_defaults_and_an_explicit_config_wins(ra
         ({"hist_floor": "a lot"}, "decode.hist_floor"),
         ({"hist_floor": -1.0}, "decode.hist_floor"),
         ({"use_north_arm": 1}, "decode.use_north_arm"),
+        ({"radius_scale": 0.0}, "decode.radius_scale"),
         ([0.01], "decode"),
     ],
 )

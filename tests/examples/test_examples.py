@@ -540,3 +540,37 @@ def test_error_oracle_scores_each_substitution(tmp_path, capsys):
         assert row["as decoded"] <= row["detected only"] + 1e-12  # misses only lower the AUC
         assert row["true translation"] >= row["as decoded"] - 0.05
     assert "true distance" in capsys.readouterr().out
+
+
+# ---- examples/fit_decode.py --------------------------------------------------------------------------
+
+
+def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_floor(tmp_path, capsys):
+    example = load_example("fit_decode")
+    out = tmp_path / "fit.json"
+    argv = ["--weights", "kosnet-kp7-small", "--zooms", "off;1.4", "--floors", "1e-6,0.05", "--out", str(out)]
+    assert example.main(argv) == 0
+    report = json.loads(out.read_text())
+    fit = report["fit"]
+    means = [sum(row["auc"].values()) / len(row["auc"]) for row in fit["zoom"]]
+    best = fit["zoom"][int(np.argmax(means))]
+    assert (report["zoom"] or {"zooms": []})["zooms"] == best["zooms"]
+    floors = {row["hist_floor"]: row["azimuth_nll"] for row in fit["floor"]}
+    assert set(floors) == {1e-6, 0.05} and report["decode"]["hist_floor"] == min(floors, key=floors.get)
+    assert 0.7 < report["decode"]["radius_scale"] < 1.4 and fit["radius_scale_instances"] >= 1
+    assert "radius_scale" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--floors", "-1"], ["--floors", "x"], ["--zooms", "auto"], ["--zooms", "0.5"], ["--max-images", "0"]],
+)
+def test_fit_decode_reports_bad_arguments_in_one_line(argv, capsys):
+    assert load_example("fit_decode").main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("fit_decode: error:") and "\n" not in err
+
+
+def test_fit_decode_refuses_dope(capsys, dope_weights):
+    assert load_example("fit_decode").main(["--weights", str(dope_weights)]) == 2
+    assert "--weights" in capsys.readouterr().err

@@ -1,0 +1,179 @@
+"""Fit a network's decode settings on validation data: second looks, radius scale, histogram floor.
+
+    python examples/fit_decode.py runs/data_val --weights runs/kp7_p6/model.safetensors --out fit.json
+
+Three steps, each made of full evaluations (:func:`kosnet.decode.evaluation.evaluate`) of the
+validation images, with the weights' own decode settings as the starting point:
+
+1. **Second looks.** Each candidate of ``--zooms`` (sets of magnifications separated by ``;``,
+   ``off`` for none) is scored by the mean over objects of its AUC (ADD, or ADI for a symmetric
+   object); the best is kept.
+2. **Radius scale.** Under that zoom, the median ratio of true to decoded bounding-circle radius of the
+   matched instances gives ``DecodeConfig.radius_scale``
+   (:meth:`kosnet.decode.evaluation.EvalResult.radius_scale_fit`): the depth is inversely
+   proportional to the radius, so a circle head that reads radii 1% long puts every object 1% too near.
+3. **Histogram floor.** Each ``--floors`` value, with the zoom and radius scale of steps 1-2, is scored
+   by the mean azimuth NLL (nats/rad); the lowest is kept.
+
+The JSON it writes (``--out``) holds the sidecar entries ``decode`` and ``zoom`` and, under ``fit``,
+every score it compared. Copy the two entries into the network's ``.json`` sidecar (its sha256 covers
+the ``.safetensors`` file only). Run it on validation data, never on the test set.
+
+With no DATA it renders a tiny validation set (two images), so that the script runs anywhere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from dataclasses import asdict, replace
+from pathlib import Path
+from typing import Any
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("data", nargs="?", default=None, help="BOP validation dataset (default: a tiny one)")
+    parser.add_argument("--weights", default="kosnet-kp7-small", help="shipped name or .safetensors path")
+    parser.add_argument(
+        "--zooms",
+        default="1.4,1.8;1.4,1.8,2.2,2.6",
+        help="candidate second looks, ';'-separated (each 'off' or magnifications like 1.4,1.8)",
+    )
+    parser.add_argument("--max-radius-px", type=float, default=40.0, help="ZoomConfig.max_radius_px")
+    parser.add_argument("--floors", default="1e-6,0.001,0.003,0.01", help="candidate histogram floors")
+    parser.add_argument("--max-images", type=int, default=None)
+    parser.add_argument("--out", metavar="JSON", help="write the fitted entries and the scores here")
+    args = parser.parse_args(argv)
+    from kosnet.errors import KosnetError
+
+    try:
+        return _run(args)
+    except KosnetError as err:
+        print(f"fit_decode: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _floors(text: str) -> list[float]:
+    from kosnet.errors import KosnetError, field_error
+
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise field_error(KosnetError, "--floors", "positive numbers like 1e-6,0.01", text) from None
+    if not values or not all(math.isfinite(v) and v > 0 for v in values):
+        raise field_error(KosnetError, "--floors", "positive numbers like 1e-6,0.01", text)
+    return values
+
+
+def _zooms(text: str, max_radius_px: float) -> list[Any]:
+    from kosnet.decode.zoom import ZoomConfig, parse_zoom
+    from kosnet.errors import KosnetError, field_error
+
+    out = []
+    for part in text.split(";"):
+        z = parse_zoom(part, field="--zooms")
+        if z is None:
+            raise field_error(KosnetError, "--zooms", "'off' or magnifications like 1.4,1.8 (not auto)", part)
+        out.append(ZoomConfig(zooms=z.zooms, max_radius_px=max_radius_px) if z.enabled else z)
+    return out
+
+
+def _score(result: Any) -> dict[str, float]:
+    """Per object: its AUC in the metric that suits it (ADI when symmetric)."""
+    return {
+        name: float(s["auc_adi"] if s["metric"] == "adi" else s["auc_add"])
+        for name, s in ((n, o.summary()) for n, o in result.objects.items())
+    }
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from kosnet.data.bop import BopDataset
+    from kosnet.decode.evaluation import evaluate
+    from kosnet.decode.predictor import Predictor
+    from kosnet.errors import KosnetError, field_error
+
+    floors = _floors(args.floors)
+    zooms = _zooms(args.zooms, args.max_radius_px)
+    if args.max_images is not None and args.max_images < 1:
+        raise field_error(KosnetError, "--max-images", "a positive count", args.max_images)
+    predictor = Predictor(args.weights)
+    if predictor.arch == "dope":
+        raise field_error(KosnetError, "--weights", "a KOSNet network (DOPE has no histograms)", args.weights)
+    data = args.data
+    if data is None:
+        import tempfile
+
+        from kosnet.data.generator import RenderConfig, render_dataset
+
+        data = Path(tempfile.mkdtemp(prefix="kosnet_fit_"))
+        render_dataset(
+            RenderConfig(out=data, objects=tuple(o.name for o in predictor.objects), scenes=1,
+                         images_per_scene=2, split="val", resolution=(128, 128), seed=4242),
+            in_process=True,
+        )
+    dataset = BopDataset(data)
+    base = predictor.decode_config
+
+    def run(label: str) -> Any:
+        bar = lambda it: tqdm(it, desc=label, unit="img", disable=None, leave=False)  # noqa: E731
+        return evaluate(predictor, dataset, max_images=args.max_images, progress=bar)
+
+    zoom_rows = []
+    for z in zooms:
+        predictor.zoom_config = z
+        result = run(f"zoom {','.join(map(str, z.zooms)) or 'off'}")
+        scores = _score(result)
+        zoom_rows.append((sum(scores.values()) / max(len(scores), 1), z, scores, result))
+        print(f"zoom {list(z.zooms) or 'off'}: " + ", ".join(f"{n} {v:.3f}" for n, v in scores.items()))
+    _, zoom, _, at_zoom = max(zoom_rows, key=lambda row: row[0])
+    scale, n_fit = at_zoom.radius_scale_fit(base.radius_scale)
+    print(f"radius_scale {scale:.4f} (median of {n_fit} matched instances, "
+          f"decoded with {base.radius_scale:g})")
+    predictor.zoom_config = zoom
+    floor_rows = []
+    for f in floors:
+        predictor.decode_config = replace(base, hist_floor=f, radius_scale=scale)
+        result = run(f"floor {f:g}")
+        cal = result.calibration()
+        floor_rows.append((f, cal, _score(result)))
+        nll = "n/a" if cal["nll"] is None else f"{cal['nll']:.3f}"
+        print(f"floor {f:g}: azimuth NLL {nll}, coverage_90 {cal['coverage_90']}, "
+              + ", ".join(f"{n} {v:.3f}" for n, v in _score(result).items()))
+    scored = [row for row in floor_rows if row[1]["nll"] is not None]
+    floor = min(scored, key=lambda row: row[1]["nll"])[0] if scored else base.hist_floor
+    report = {
+        "decode": {"hist_floor": floor, "radius_scale": round(scale, 5)},
+        "zoom": {**asdict(zoom), "zooms": list(zoom.zooms)} if zoom.enabled else None,
+        "fit": {
+            "weights": predictor.weights_name,
+            "data": str(data),
+            "images": at_zoom.images,
+            "zoom": [
+                {"zooms": list(z.zooms), "max_radius_px": z.max_radius_px if z.enabled else None, "auc": s}
+                for _, z, s, _ in zoom_rows
+            ],
+            "radius_scale_instances": n_fit,
+            "floor": [
+                {"hist_floor": f, "azimuth_nll": c["nll"], "coverage_90": c["coverage_90"], "auc": s}
+                for f, c, s in floor_rows
+            ],
+        },
+    }
+    print(json.dumps({k: report[k] for k in ("decode", "zoom")}))
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_suffix(out.suffix + ".tmp")
+        tmp.write_text(json.dumps(report, indent=2) + "\n")
+        os.replace(tmp, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
