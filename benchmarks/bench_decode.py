@@ -86,7 +86,10 @@ def _predict_rows(quick: bool) -> list[dict]:
         T[:3, 3] = [-0.15 + 0.15 * i, 0.02 * i, 0.65]
         objects.append(SceneObject(mug, T, color=mug.color))
     image = Renderer(cam).render(Scene(objects=objects, background=(0.4, 0.42, 0.45))).rgb
+    shipped = Predictor("kosnet-kp7-small").zoom_config  # the sidecar's looks
     configs = {"one look": ZoomConfig(), "zoom 1.4,1.8": ZoomConfig(zooms=(1.4, 1.8))}
+    if shipped.enabled and shipped.zooms != (1.4, 1.8):
+        configs["zoom " + ",".join(f"{z:g}" for z in shipped.zooms) + " (shipped)"] = shipped
     predictors = {k: Predictor("kosnet-kp7-small", zoom=z) for k, z in configs.items()}
     times: dict[str, list[float]] = {k: [] for k in configs}
     found: dict[str, int] = {}

@@ -109,6 +109,7 @@ def test_predict_rows_time_one_look_beside_the_second_looks():
     from benchmarks.bench_decode import _predict_rows
 
     rows = _predict_rows(True)
-    assert [r["looks"] for r in rows] == ["one look", "zoom 1.4,1.8"]
-    assert rows[0]["detections"] == rows[1]["detections"] == 3  # the three rendered mugs
-    assert rows[0]["ratio_to_one_look"] == 1.0 and rows[1]["median_ms"] > 0
+    looks = [r["looks"] for r in rows]
+    assert looks[:2] == ["one look", "zoom 1.4,1.8"] and all(k.endswith("(shipped)") for k in looks[2:])
+    assert len(rows) <= 3 and all(r["detections"] == 3 for r in rows)  # the three rendered mugs
+    assert rows[0]["ratio_to_one_look"] == 1.0 and all(r["median_ms"] > 0 for r in rows)

@@ -126,24 +126,32 @@ def test_bad_sidecar_decode_settings_name_the_field(random_weights, tmp_path, se
     assert err.value.field == field
 
 
-def test_shipped_kp7_network_carries_its_validation_fitted_histogram_floor():
+def _kp7_sidecar():
     import json
 
-    meta = json.loads(resolve_weights("kosnet-kp7-small").with_suffix(".json").read_text())
-    fit = meta["decode_fit"]["validation_azimuth_nll"]
-    best = min(fit, key=fit.get)
-    floor = Predictor("kosnet-kp7-small").decode_config.hist_floor
-    assert float(best) == meta["decode"]["hist_floor"] == floor
+    return json.loads(resolve_weights("kosnet-kp7-small").with_suffix(".json").read_text())
+
+
+def test_shipped_kp7_network_carries_its_validation_fitted_histogram_floor():
+    floors = _kp7_sidecar()["decode_fit"]["floor"]
+    best = min(floors, key=lambda row: row["azimuth_nll"])
+    assert Predictor("kosnet-kp7-small").decode_config.hist_floor == best["hist_floor"]
+    assert len(floors) >= 3
+
+
+def test_shipped_kp7_network_carries_its_validation_fitted_radius_scale():
+    meta = _kp7_sidecar()
+    scale = Predictor("kosnet-kp7-small").decode_config.radius_scale
+    assert scale == meta["decode"]["radius_scale"] and 0.9 < scale < 1.1
+    assert meta["decode_fit"]["radius_scale_instances"] >= 100
 
 
 def test_shipped_kp7_network_carries_the_second_looks_that_won_on_validation():
-    import json
-
     from kosnet.decode.zoom import ZoomConfig
 
-    meta = json.loads(resolve_weights("kosnet-kp7-small").with_suffix(".json").read_text())
-    grid = meta["decode_fit"]["validation_zoom"]["results"]
-    best = max(grid, key=lambda r: 0.5 * (r["mug_add_auc"] + r["plate_adi_auc"]))
+    meta = _kp7_sidecar()
+    grid = meta["decode_fit"]["zoom"]
+    best = max(grid, key=lambda row: sum(row["auc"].values()) / len(row["auc"]))
     assert best["zooms"] and meta["zoom"] == {"zooms": best["zooms"], "max_radius_px": best["max_radius_px"]}
     assert Predictor("kosnet-kp7-small").zoom_config == ZoomConfig(**meta["zoom"])
     assert not Predictor("kosnet-small").zoom_config.enabled  # it did not help the KP2 network
