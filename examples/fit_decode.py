@@ -1,4 +1,4 @@
-"""Fit a network's decode settings on validation data: second looks, radius scale, histogram floor.
+"""Fit a network's decode settings on validation data: looks, radius scale, floor, pooled sharpness.
 
     python examples/fit_decode.py runs/data_val --weights runs/kp7_p6/model.safetensors --out fit.json
 
@@ -14,6 +14,10 @@ validation images, with the weights' own decode settings as the starting point:
    proportional to the radius, so a circle head that reads radii 1% long puts every object 1% too near.
 3. **Histogram floor.** Each ``--floors`` value, with the zoom and radius scale of steps 1-2, is scored
    by the mean azimuth NLL (nats/rad); the lowest is kept.
+4. **Sharpness of the pooled histograms.** With second looks, each ``--powers`` value
+   (``ZoomConfig.hist_power``: the pooled histograms raised to it and renormalised; 1 the plain
+   linear pool, which is broader than its sharpest look) is scored by the same NLL with the settings
+   of steps 1-3; the lowest is kept.
 
 The JSON it writes (``--out``) holds the sidecar entries ``decode`` and ``zoom`` and, under ``fit``,
 every score it compared. Copy the two entries into the network's ``.json`` sidecar (its sha256 covers
@@ -45,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--max-radius-px", type=float, default=40.0, help="ZoomConfig.max_radius_px")
     parser.add_argument("--floors", default="1e-6,0.001,0.003,0.01", help="candidate histogram floors")
+    parser.add_argument("--powers", default="1,1.25,1.5,2,2.5,3", help="candidate ZoomConfig.hist_power")
     parser.add_argument("--max-images", type=int, default=None)
     parser.add_argument("--out", metavar="JSON", help="write the fitted entries and the scores here")
     args = parser.parse_args(argv)
@@ -57,15 +62,15 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def _floors(text: str) -> list[float]:
+def _positives(text: str, flag: str, like: str) -> list[float]:
     from kosnet.errors import KosnetError, field_error
 
     try:
         values = [float(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise field_error(KosnetError, "--floors", "positive numbers like 1e-6,0.01", text) from None
+        raise field_error(KosnetError, flag, f"positive numbers like {like}", text) from None
     if not values or not all(math.isfinite(v) and v > 0 for v in values):
-        raise field_error(KosnetError, "--floors", "positive numbers like 1e-6,0.01", text)
+        raise field_error(KosnetError, flag, f"positive numbers like {like}", text)
     return values
 
 
@@ -98,7 +103,8 @@ def _run(args: argparse.Namespace) -> int:
     from kosnet.decode.predictor import Predictor
     from kosnet.errors import KosnetError, field_error
 
-    floors = _floors(args.floors)
+    floors = _positives(args.floors, "--floors", "1e-6,0.01")
+    powers = _positives(args.powers, "--powers", "1,1.5")
     zooms = _zooms(args.zooms, args.max_radius_px)
     if args.max_images is not None and args.max_images < 1:
         raise field_error(KosnetError, "--max-images", "a positive count", args.max_images)
@@ -147,6 +153,19 @@ def _run(args: argparse.Namespace) -> int:
               + ", ".join(f"{n} {v:.3f}" for n, v in _score(result).items()))
     scored = [row for row in floor_rows if row[1]["nll"] is not None]
     floor = min(scored, key=lambda row: row[1]["nll"])[0] if scored else base.hist_floor
+    predictor.decode_config = replace(base, hist_floor=floor, radius_scale=scale)
+    power_rows = []
+    for p in powers if zoom.enabled else []:
+        predictor.zoom_config = replace(zoom, hist_power=p)
+        result = run(f"power {p:g}")
+        cal = result.calibration()
+        power_rows.append((p, cal, _score(result)))
+        nll = "n/a" if cal["nll"] is None else f"{cal['nll']:.3f}"
+        print(f"hist_power {p:g}: azimuth NLL {nll}, coverage_90 {cal['coverage_90']}, "
+              + ", ".join(f"{n} {v:.3f}" for n, v in _score(result).items()))
+    scored = [row for row in power_rows if row[1]["nll"] is not None]
+    if scored:
+        zoom = replace(zoom, hist_power=min(scored, key=lambda row: row[1]["nll"])[0])
     report = {
         "decode": {"hist_floor": floor, "radius_scale": round(scale, 5)},
         "zoom": {**asdict(zoom), "zooms": list(zoom.zooms)} if zoom.enabled else None,
@@ -162,6 +181,10 @@ def _run(args: argparse.Namespace) -> int:
             "floor": [
                 {"hist_floor": f, "azimuth_nll": c["nll"], "coverage_90": c["coverage_90"], "auc": s}
                 for f, c, s in floor_rows
+            ],
+            "hist_power": [
+                {"hist_power": p, "azimuth_nll": c["nll"], "coverage_90": c["coverage_90"], "auc": s}
+                for p, c, s in power_rows
             ],
         },
     }

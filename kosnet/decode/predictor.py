@@ -388,7 +388,7 @@ class Predictor:
             if not seen:
                 out.append(det)
                 continue
-            pooled = pool_detections([det, *(look.in_image for look in seen)])
+            pooled = pool_detections([det, *(look.in_image for look in seen)], self.zoom_config.hist_power)
             try:
                 T, C = gaussian_pose(
                     pooled, camera, self.object_model(det.object), north_arm=self.decode_config.use_north_arm

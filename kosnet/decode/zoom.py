@@ -44,12 +44,17 @@ class ZoomConfig:
             ``max_radius_px``) is skipped.
         gate_cells: a detection in the crop is the same object when its centre lies within this many
             output cells of the crop's centre, or half its radius, whichever is larger.
+        hist_power: the pooled angle histograms are raised to this power and renormalised (> 0; 1:
+            the plain linear pool). The linear pool is broader than its sharpest look wherever the
+            looks disagree; a power above 1, fitted for the lowest azimuth NLL on validation data
+            (``examples/fit_decode.py``), takes that back. Detections without looks are unchanged.
     """
 
     zooms: tuple[float, ...] = ()
     max_radius_px: float = 40.0
     min_gain: float = 1.05
     gate_cells: float = 1.0
+    hist_power: float = 1.0
 
     def __post_init__(self) -> None:
         try:
@@ -67,6 +72,10 @@ class ZoomConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
                 raise field_error(KosnetError, f"zoom.{name}", f"a finite number >= {lo}", v)
             object.__setattr__(self, name, float(v))
+        p = self.hist_power
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p) or p <= 0:
+            raise field_error(KosnetError, "zoom.hist_power", "a finite number > 0", p)
+        object.__setattr__(self, "hist_power", float(p))
 
     @property
     def enabled(self) -> bool:
@@ -138,15 +147,22 @@ def crop_to_original(det: Detection, A: np.ndarray) -> Detection:
     )
 
 
-def _pool_hist(hists: Sequence[np.ndarray], field: str) -> np.ndarray:
+def _pool_hist(hists: Sequence[np.ndarray], field: str, power: float = 1.0) -> np.ndarray:
     sizes = {h.size for h in hists}
     if len(sizes) != 1:
         raise field_error(KosnetError, field, "histograms of one size in every look", sorted(sizes))
-    return np.mean([h / max(float(h.sum()), 1e-300) for h in hists], axis=0)
+    pooled = np.mean([h / max(float(h.sum()), 1e-300) for h in hists], axis=0)
+    if power == 1.0:
+        return pooled
+    sharp = np.power(np.clip(pooled, 0.0, None), power)
+    return sharp / max(float(sharp.sum()), 1e-300)
 
 
-def pool_detections(looks: Sequence[Detection]) -> Detection:
+def pool_detections(looks: Sequence[Detection], hist_power: float = 1.0) -> Detection:
     """One detection from several looks at the same object, all in the same camera (module docstring).
+
+    ``hist_power`` (``ZoomConfig.hist_power``) sharpens the pooled histograms: each is raised to it and
+    renormalised.
 
     The first look's object and score are kept; the pose is dropped (recompute it from the pooled
     quantities). A north point is pooled from the looks that saw one.
@@ -167,9 +183,9 @@ def pool_detections(looks: Sequence[Detection]) -> Detection:
         center_cov_px2=np.mean([d.center_cov_px2 for d in looks], axis=0),
         radius_px=float(np.exp(np.median([math.log(d.radius_px) for d in looks]))),
         radius_std_px=float(np.mean([d.radius_std_px for d in looks])),
-        elevation_hist=_pool_hist([d.elevation_hist for d in looks], "elevation_hist"),
-        azimuth_hist=_pool_hist([d.azimuth_hist for d in looks], "azimuth_hist"),
-        inplane_x_hist=_pool_hist([d.inplane_x_hist for d in looks], "inplane_x_hist"),
+        elevation_hist=_pool_hist([d.elevation_hist for d in looks], "elevation_hist", hist_power),
+        azimuth_hist=_pool_hist([d.azimuth_hist for d in looks], "azimuth_hist", hist_power),
+        inplane_x_hist=_pool_hist([d.inplane_x_hist for d in looks], "inplane_x_hist", hist_power),
         north_px=np.mean([d.north_px for d in norths], axis=0) if norths else None,
         north_cov_px2=np.mean([d.north_cov_px2 for d in norths], axis=0) if norths else None,
         cam_from_object=None,

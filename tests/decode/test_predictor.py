@@ -152,6 +152,12 @@ def test_shipped_kp7_network_carries_the_second_looks_that_won_on_validation():
     meta = _kp7_sidecar()
     grid = meta["decode_fit"]["zoom"]
     best = max(grid, key=lambda row: sum(row["auc"].values()) / len(row["auc"]))
-    assert best["zooms"] and meta["zoom"] == {"zooms": best["zooms"], "max_radius_px": best["max_radius_px"]}
+    powers = meta["decode_fit"]["hist_power"]
+    power = min(powers, key=lambda row: row["azimuth_nll"])["hist_power"]
+    assert best["zooms"] and meta["zoom"] == {
+        "zooms": best["zooms"],
+        "max_radius_px": best["max_radius_px"],
+        "hist_power": power,
+    }
     assert Predictor("kosnet-kp7-small").zoom_config == ZoomConfig(**meta["zoom"])
     assert not Predictor("kosnet-small").zoom_config.enabled  # it did not help the KP2 network

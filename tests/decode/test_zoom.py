@@ -99,6 +99,18 @@ def test_pooling_averages_pixels_takes_the_median_radius_and_a_linear_pool():
     assert one.radius_px == pytest.approx(a.radius_px)
 
 
+def test_hist_power_sharpens_the_pooled_histograms_and_nothing_else():
+    a, b = _det([10, 20], 20.0, 5, north=[10, 10]), _det([12, 22], 45.0, 7)
+    plain, sharp = pool_detections([a, b]), pool_detections([a, b], hist_power=2.0)
+    for field in ("azimuth_hist", "elevation_hist", "inplane_x_hist"):
+        h = getattr(plain, field) ** 2
+        np.testing.assert_allclose(getattr(sharp, field), h / h.sum())
+        assert getattr(sharp, field).sum() == pytest.approx(1.0)
+    assert sharp.azimuth_hist.max() > plain.azimuth_hist.max()
+    np.testing.assert_allclose(sharp.center_px, plain.center_px)
+    assert sharp.radius_px == plain.radius_px
+
+
 def test_pooling_refuses_nothing_and_mixed_objects():
     with pytest.raises(KosnetError, match="looks"):
         pool_detections([])
@@ -123,6 +135,9 @@ def test_look_scales_cap_the_radius_and_drop_small_gains():
         ({"zooms": 3}, "zoom.zooms"),
         ({"max_radius_px": -1.0}, "zoom.max_radius_px"),
         ({"min_gain": True}, "zoom.min_gain"),
+        ({"hist_power": 0.0}, "zoom.hist_power"),
+        ({"hist_power": math.inf}, "zoom.hist_power"),
+        ({"hist_power": True}, "zoom.hist_power"),
     ],
 )
 def test_bad_zoom_settings_name_the_field(kwargs, field):

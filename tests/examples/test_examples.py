@@ -548,7 +548,8 @@ def test_error_oracle_scores_each_substitution(tmp_path, capsys):
 def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_floor(tmp_path, capsys):
     example = load_example("fit_decode")
     out = tmp_path / "fit.json"
-    argv = ["--weights", "kosnet-kp7-small", "--zooms", "off;1.4", "--floors", "1e-6,0.05", "--out", str(out)]
+    argv = ["--weights", "kosnet-kp7-small", "--zooms", "off;1.4", "--floors", "1e-6,0.05", "--powers", "1,2",
+            "--out", str(out)]
     assert example.main(argv) == 0
     report = json.loads(out.read_text())
     fit = report["fit"]
@@ -558,12 +559,24 @@ def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_flo
     floors = {row["hist_floor"]: row["azimuth_nll"] for row in fit["floor"]}
     assert set(floors) == {1e-6, 0.05} and report["decode"]["hist_floor"] == min(floors, key=floors.get)
     assert 0.7 < report["decode"]["radius_scale"] < 1.4 and fit["radius_scale_instances"] >= 1
+    powers = {row["hist_power"]: row["azimuth_nll"] for row in fit["hist_power"]}
+    if report["zoom"] is None:  # one look won: nothing is pooled, so no power to fit
+        assert powers == {}
+    else:
+        assert set(powers) == {1.0, 2.0} and report["zoom"]["hist_power"] == min(powers, key=powers.get)
     assert "radius_scale" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
     "argv",
-    [["--floors", "-1"], ["--floors", "x"], ["--zooms", "auto"], ["--zooms", "0.5"], ["--max-images", "0"]],
+    [
+        ["--floors", "-1"],
+        ["--floors", "x"],
+        ["--powers", "0"],
+        ["--zooms", "auto"],
+        ["--zooms", "0.5"],
+        ["--max-images", "0"],
+    ],
 )
 def test_fit_decode_reports_bad_arguments_in_one_line(argv, capsys):
     assert load_example("fit_decode").main(argv) == 2
