@@ -86,12 +86,15 @@ def _predict_rows(quick: bool) -> list[dict]:
         T[:3, 3] = [-0.15 + 0.15 * i, 0.02 * i, 0.65]
         objects.append(SceneObject(mug, T, color=mug.color))
     image = Renderer(cam).render(Scene(objects=objects, background=(0.4, 0.42, 0.45))).rgb
-    shipped = Predictor("kosnet-kp7-small").zoom_config  # the sidecar's looks
-    configs = {"one look": ZoomConfig(), "zoom 1.4,1.8": ZoomConfig(zooms=(1.4, 1.8))}
-    if shipped.enabled and shipped.zooms != (1.4, 1.8):
-        configs["zoom " + ",".join(f"{z:g}" for z in shipped.zooms) + " (shipped)"] = shipped
-    predictors = {k: Predictor("kosnet-kp7-small", zoom=z) for k, z in configs.items()}
-    times: dict[str, list[float]] = {k: [] for k in configs}
+    predictors = {
+        "one look": Predictor("kosnet-kp7-small", zoom=ZoomConfig()),
+        "zoom 1.4,1.8": Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.4, 1.8))),
+    }
+    shipped = Predictor("kosnet-kp7-small")  # the sidecar's looks
+    looks = shipped.zoom_config.zooms
+    if shipped.zoom_config.enabled and looks != (1.4, 1.8):
+        predictors["zoom " + ",".join(f"{z:g}" for z in looks) + " (shipped)"] = shipped
+    times: dict[str, list[float]] = {k: [] for k in predictors}
     found: dict[str, int] = {}
     for _ in range(5 if quick else 30):
         for key, predictor in predictors.items():

@@ -69,16 +69,9 @@ def _run(args: argparse.Namespace) -> int:
     predictor = Predictor(args.weights, zoom=parse_zoom(args.zoom))
     data = args.data
     if data is None:
-        import tempfile
+        from kosnet.data.generator import render_scratch_dataset
 
-        from kosnet.data.generator import RenderConfig, render_dataset
-
-        data = Path(tempfile.mkdtemp(prefix="kosnet_oracle_"))
-        render_dataset(
-            RenderConfig(out=data, objects=tuple(o.name for o in predictor.objects), scenes=1,
-                         images_per_scene=2, split="test", resolution=(128, 128), seed=777),
-            in_process=True,
-        )
+        data = render_scratch_dataset([o.name for o in predictor.objects], seed=777, prefix="kosnet_oracle_")
     dataset = BopDataset(data)
     n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
     errors = {o.name: {v: [] for v in VARIANTS} for o in predictor.objects}

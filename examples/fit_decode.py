@@ -33,6 +33,7 @@ import json
 import math
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -113,16 +114,10 @@ def _run(args: argparse.Namespace) -> int:
         raise field_error(KosnetError, "--weights", "a KOSNet network (DOPE has no histograms)", args.weights)
     data = args.data
     if data is None:
-        import tempfile
+        from kosnet.data.generator import render_scratch_dataset
 
-        from kosnet.data.generator import RenderConfig, render_dataset
-
-        data = Path(tempfile.mkdtemp(prefix="kosnet_fit_"))
-        render_dataset(
-            RenderConfig(out=data, objects=tuple(o.name for o in predictor.objects), scenes=1,
-                         images_per_scene=2, split="val", resolution=(128, 128), seed=4242),
-            in_process=True,
-        )
+        objects = [o.name for o in predictor.objects]
+        data = render_scratch_dataset(objects, split="val", seed=4242, prefix="kosnet_fit_")
     dataset = BopDataset(data)
     base = predictor.decode_config
 
@@ -141,31 +136,35 @@ def _run(args: argparse.Namespace) -> int:
     scale, n_fit = at_zoom.radius_scale_fit(base.radius_scale)
     print(f"radius_scale {scale:.4f} (median of {n_fit} matched instances, "
           f"decoded with {base.radius_scale:g})")
-    predictor.zoom_config = zoom
-    floor_rows = []
-    for f in floors:
+    def nll_grid(label: str, values: list[float], apply: Callable[[float], None]) -> list[tuple]:
+        """(value, calibration, AUCs) for each value, set on the predictor by ``apply``."""
+        rows = []
+        for v in values:
+            apply(v)
+            result = run(f"{label} {v:g}")
+            cal, scores = result.calibration(), _score(result)
+            rows.append((v, cal, scores))
+            nll = "n/a" if cal["nll"] is None else f"{cal['nll']:.3f}"
+            print(f"{label} {v:g}: azimuth NLL {nll}, coverage_90 {cal['coverage_90']}, "
+                  + ", ".join(f"{n} {a:.3f}" for n, a in scores.items()))
+        return rows
+
+    def lowest_nll(rows: list[tuple], default: float) -> float:
+        scored = [row for row in rows if row[1]["nll"] is not None]
+        return min(scored, key=lambda row: row[1]["nll"])[0] if scored else default
+
+    def set_floor(f: float) -> None:
         predictor.decode_config = replace(base, hist_floor=f, radius_scale=scale)
-        result = run(f"floor {f:g}")
-        cal = result.calibration()
-        floor_rows.append((f, cal, _score(result)))
-        nll = "n/a" if cal["nll"] is None else f"{cal['nll']:.3f}"
-        print(f"floor {f:g}: azimuth NLL {nll}, coverage_90 {cal['coverage_90']}, "
-              + ", ".join(f"{n} {v:.3f}" for n, v in _score(result).items()))
-    scored = [row for row in floor_rows if row[1]["nll"] is not None]
-    floor = min(scored, key=lambda row: row[1]["nll"])[0] if scored else base.hist_floor
-    predictor.decode_config = replace(base, hist_floor=floor, radius_scale=scale)
-    power_rows = []
-    for p in powers if zoom.enabled else []:
+
+    def set_power(p: float) -> None:
         predictor.zoom_config = replace(zoom, hist_power=p)
-        result = run(f"power {p:g}")
-        cal = result.calibration()
-        power_rows.append((p, cal, _score(result)))
-        nll = "n/a" if cal["nll"] is None else f"{cal['nll']:.3f}"
-        print(f"hist_power {p:g}: azimuth NLL {nll}, coverage_90 {cal['coverage_90']}, "
-              + ", ".join(f"{n} {v:.3f}" for n, v in _score(result).items()))
-    scored = [row for row in power_rows if row[1]["nll"] is not None]
-    if scored:
-        zoom = replace(zoom, hist_power=min(scored, key=lambda row: row[1]["nll"])[0])
+
+    predictor.zoom_config = zoom
+    floor_rows = nll_grid("floor", floors, set_floor)
+    floor = lowest_nll(floor_rows, base.hist_floor)
+    set_floor(floor)
+    power_rows = nll_grid("hist_power", powers, set_power) if zoom.enabled else []
+    zoom = replace(zoom, hist_power=lowest_nll(power_rows, zoom.hist_power))
     report = {
         "decode": {"hist_floor": floor, "radius_scale": round(scale, 5)},
         "zoom": {**asdict(zoom), "zooms": list(zoom.zooms)} if zoom.enabled else None,

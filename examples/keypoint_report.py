@@ -54,15 +54,9 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         parser.error("--weights: a KOSNet network (kosnet-kp2 or kosnet-kp7); DOPE has no KOS keypoints")
     data = args.data
     if data is None:
-        import tempfile
+        from kosnet.data.generator import render_scratch_dataset
 
-        from kosnet.data.generator import RenderConfig, render_dataset
-
-        data = Path(tempfile.mkdtemp(prefix="kosnet_kp_"))
-        render_dataset(
-            RenderConfig(out=data, objects=("mug", "plate"), scenes=1, images_per_scene=2, split="test"),
-            in_process=True,
-        )
+        data = render_scratch_dataset(("mug", "plate"), prefix="kosnet_kp_")
     objects = [o.name for o in predictor.objects]
     K = 7 if predictor.arch == "kosnet-kp7" else 2
     ds = BopKosDataset(

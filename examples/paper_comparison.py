@@ -66,23 +66,9 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
     data = args.data
     if data is None:
-        import tempfile
+        from kosnet.data.generator import render_scratch_dataset
 
-        from kosnet.data.generator import RenderConfig, render_dataset
-
-        data = Path(tempfile.mkdtemp(prefix="kosnet_test_"))
-        render_dataset(
-            RenderConfig(
-                out=data,
-                objects=("mug", "plate"),
-                scenes=2,
-                images_per_scene=2,
-                split="test",
-                resolution=(128, 128),
-                seed=args.seed,
-            ),
-            in_process=True,
-        )
+        data = render_scratch_dataset(("mug", "plate"), scenes=2, seed=args.seed, prefix="kosnet_test_")
     dataset = BopDataset(data)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -67,16 +67,9 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     looker = Predictor(args.weights, zoom=zoom)
     data = args.data
     if data is None:
-        import tempfile
+        from kosnet.data.generator import render_scratch_dataset
 
-        from kosnet.data.generator import RenderConfig, render_dataset
-
-        data = Path(tempfile.mkdtemp(prefix="kosnet_zoom_"))
-        render_dataset(
-            RenderConfig(out=data, objects=tuple(o.name for o in one_look.objects), scenes=1,
-                         images_per_scene=2, split="test", resolution=(128, 128), seed=777),
-            in_process=True,
-        )
+        data = render_scratch_dataset([o.name for o in one_look.objects], seed=777, prefix="kosnet_zoom_")
     dataset = BopDataset(data)
     if not 0 <= args.index < len(dataset):
         parser.error(f"--index: 0..{len(dataset) - 1} for this dataset")

@@ -29,6 +29,7 @@ import multiprocessing
 import os
 import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -56,6 +57,7 @@ __all__ = [
     "RenderConfig",
     "RenderSummary",
     "render_dataset",
+    "render_scratch_dataset",
     "render_scene",
     "scene_ids_for_shard",
     "RENDER_FORMAT",
@@ -496,6 +498,26 @@ def render_dataset(
         workers,
         busy,
     )
+
+
+def render_scratch_dataset(
+    objects: Sequence[str],
+    *,
+    scenes: int = 1,
+    images_per_scene: int = 2,
+    split: str = "test",
+    seed: int = 0,
+    prefix: str = "kosnet_",
+) -> Path:
+    """A tiny dataset (128x128) rendered in this process into a new temporary folder, so that a script
+    given no data still runs end to end. Returns the folder."""
+    out = Path(tempfile.mkdtemp(prefix=prefix))
+    render_dataset(
+        RenderConfig(out=out, objects=tuple(objects), scenes=scenes, images_per_scene=images_per_scene,
+                     split=split, seed=seed),
+        in_process=True,
+    )
+    return out
 
 
 def parse_objects(text: str | Sequence[str]) -> tuple[str, ...]:

@@ -88,10 +88,9 @@ class DecodeConfig:
     use_crossings: bool = False
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.radius_scale, (int, float)) and math.isfinite(self.radius_scale)) or not (
-            self.radius_scale > 0
-        ):
-            raise field_error(KosnetError, "decode.radius_scale", "a finite number > 0", self.radius_scale)
+        k = self.radius_scale
+        if not isinstance(k, (int, float)) or not math.isfinite(k) or k <= 0:
+            raise field_error(KosnetError, "decode.radius_scale", "a finite number > 0", k)
 
 
 def histogram_mean_std(hist: np.ndarray, circular: bool, lo: float, hi: float) -> tuple[float, float]:

@@ -235,3 +235,21 @@ def test_randomisation_ranges_and_plausible_arrangements():
 
 def test_written_json_has_no_temporary_leftovers(rendered):
     assert not [p for p in Path(rendered).rglob("*") if p.name.startswith(".")]
+
+
+def test_scratch_dataset_is_a_fresh_tiny_bop_dataset_of_the_asked_split():
+    import shutil
+
+    from kosnet.data.generator import render_scratch_dataset
+
+    out = render_scratch_dataset(("mug",), split="val", seed=3, prefix="kosnet_scratch_test_")
+    try:
+        assert out.name.startswith("kosnet_scratch_test_") and (out / "val").is_dir()
+        ds = BopDataset(out)
+        assert len(ds) == 2 and all(i.name == "mug" for rec in ds for i in rec.instances)
+        assert ds[0].load_rgb().shape == (128, 128, 3)
+        again = render_scratch_dataset(("mug",), split="val", seed=3, prefix="kosnet_scratch_test_")
+        assert again != out  # a new folder each time, so scripts never resume someone else's data
+        shutil.rmtree(again)
+    finally:
+        shutil.rmtree(out)
