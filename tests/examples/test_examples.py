@@ -587,3 +587,67 @@ def test_fit_decode_reports_bad_arguments_in_one_line(argv, capsys):
 def test_fit_decode_refuses_dope(capsys, dope_weights):
     assert load_example("fit_decode").main(["--weights", str(dope_weights)]) == 2
     assert "--weights" in capsys.readouterr().err
+
+
+# ---- examples/learning_curve.py ----------------------------------------------------------------------
+
+
+def test_learning_curve_fits_the_gain_per_doubling_and_the_crossing():
+    example = load_example("learning_curve")
+    images = [1000, 2000, 8000]
+    fit = example.log2_fit(images, [0.5 + 0.05 * math.log2(n / 1000) for n in images])
+    assert fit is not None and fit[1] == pytest.approx(0.05)
+    assert fit[0] == pytest.approx(0.5 - 0.05 * math.log2(1000))
+    assert example.crossing_images(fit, 0.75) == pytest.approx(1000 * 2**5)
+    assert example.crossing_images((0.5, 0.0), 0.75) is None  # a flat line never gets there
+    assert example.log2_fit([1000, 1000], [0.1, 0.2]) is None
+
+
+def test_learning_curve_scores_each_point_and_resumes_from_its_json(tmp_path, capsys, tiny_dataset):
+    from kosnet.decode.predictor import resolve_weights
+    from kosnet.model.weights import sha256_file
+
+    example = load_example("learning_curve")
+    out, png = tmp_path / "curve.json", tmp_path / "curve.png"
+    argv = [str(tiny_dataset), "--point", "4000=kosnet-kp7-small", "--point", "1000=kosnet-small",
+            "--zoom", "off", "--target", "mug=0.75", "--json", str(out), "--plot", str(png)]
+    assert example.main(argv) == 0
+    doc = json.loads(out.read_text())
+    points = doc["points"]
+    assert [p["images"] for p in points] == [1000, 4000]  # in order of training images
+    assert points[1]["sha256"] == sha256_file(resolve_weights("kosnet-kp7-small"))
+    assert set(points[0]["auc"]) == {"mug"}  # the plate is not in the data: no figure, not a zero
+    assert all(0.0 <= p["auc"]["mug"] <= 1.0 and 0.0 <= p["recall"]["mug"] <= 1.0 for p in points)
+    # two points four times apart are two doublings: the slope is half their difference
+    slope = (points[1]["auc"]["mug"] - points[0]["auc"]["mug"]) / 2
+    assert doc["fits"]["mug"]["per_doubling"] == pytest.approx(slope, abs=1e-9)
+    assert doc["fits"]["mug"]["target"] == 0.75
+    assert png.stat().st_size > 0
+    assert "per doubling" in capsys.readouterr().out
+
+    # A rerun keeps the points whose weights, data and looks match (a marked figure survives) ...
+    points[0]["auc"]["mug"] = 0.123
+    out.write_text(json.dumps(doc))
+    assert example.main(argv) == 0
+    assert json.loads(out.read_text())["points"][0]["auc"]["mug"] == 0.123
+    # ... and decodes again when the setting changed.
+    assert example.main([*argv, "--max-images", "1"]) == 0
+    assert json.loads(out.read_text())["points"][0]["auc"]["mug"] != 0.123
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--point", "x"],
+        ["--point", "0=kosnet-small", "--point", "10=kosnet-small"],
+        ["--point", "10=kosnet-small"],
+        ["--point", "1=kosnet-small", "--point", "2=kosnet-small", "--target", "mug=2"],
+        ["--point", "1=kosnet-small", "--point", "2=kosnet-small", "--zoom", "auto"],
+        ["--point", "1=kosnet-small", "--point", "2=kosnet-small", "--fit-last", "1"],
+        ["--point", "1=kosnet-small", "--point", "2=nope"],
+    ],
+)
+def test_learning_curve_reports_bad_arguments_in_one_line(argv, capsys, tiny_dataset):
+    assert load_example("learning_curve").main([str(tiny_dataset), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("learning_curve: error:") and "\n" not in err
