@@ -240,6 +240,9 @@ def _plot(done: list[CurvePoint], fits: dict, targets: dict[str, float], path: P
         if name in targets:
             ax.axhline(targets[name], color=color, lw=0.8, ls="--")
     ax.set_xscale("log")
+    ticks = [t for t in (1e5, 2e5, 5e5, 1e6, 2e6, 5e6, 1e7, 2e7) if t <= x_max * 4]
+    ax.set_xticks(ticks, [f"{t / 1e6:g}M" if t >= 1e6 else f"{t / 1e3:g}k" for t in ticks])
+    ax.minorticks_off()
     ax.set_xlabel("training images seen")
     ax.set_ylabel("AUC (validation)")
     ax.set_ylim(0.0, 1.0)

@@ -25,7 +25,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("data", nargs="?", default=None, help="BOP dataset (default: render a tiny one)")
     parser.add_argument("--index", type=int, default=0, help="image index in the dataset")
     parser.add_argument("--weights", default="kosnet-kp7-small", help="shipped name or .safetensors path")
-    parser.add_argument("--zoom", default="1.4,1.8", help="magnifications of the looks (default 1.4,1.8)")
+    parser.add_argument("--zoom", default="auto",
+                        help="magnifications of the looks, e.g. 1.4,1.8 (default auto: the sidecar's)")
     parser.add_argument("--rows", type=int, default=3, help="at most this many detections")
     parser.add_argument("--out", default="zoom_looks.png", help="the PNG to write")
     args = parser.parse_args(argv)
@@ -57,14 +58,17 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from kosnet.geometry import kos_from_pose
 
     zoom = parse_zoom(args.zoom, field="zoom")
-    if zoom is None or not zoom.enabled:
-        parser.error("--zoom: magnifications such as 1.4,1.8")
+    if zoom is not None and not zoom.enabled:
+        parser.error("--zoom: magnifications such as 1.4,1.8, or auto")
     if args.rows < 1:
         parser.error("--rows: at least 1")
     one_look = Predictor(args.weights, zoom=ZoomConfig())
     if one_look.arch == "dope":
         parser.error("--weights: a KOSNet network; DOPE has no second looks")
     looker = Predictor(args.weights, zoom=zoom)
+    zoom = looker.zoom_config
+    if not zoom.enabled:
+        parser.error("--zoom: these weights' sidecar sets no second looks; give magnifications like 1.4,1.8")
     data = args.data
     if data is None:
         from kosnet.data.generator import render_scratch_dataset

@@ -14,6 +14,7 @@ that the real decoder finds peaks (meaningless ones) in every image.
 import importlib.util
 import json
 import math
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -513,6 +514,11 @@ def test_zoom_looks_draws_every_look_of_the_shipped_network(tmp_path, capsys):
     assert picture is not None and picture.shape[0] > 200
     rows = [line for line in printed.splitlines() if "first look r" in line]
     assert 1 <= len(rows) <= 2 and all("x1.40 r" in line or "x1.4" in line for line in rows)
+    # by default the sidecar's looks (four, each capped at a circle of 40 px), not a fixed pair
+    from kosnet.decode.predictor import Predictor
+
+    assert len(Predictor("kosnet-kp7-small").zoom_config.zooms) == 4
+    assert max(len(re.findall(r"x\d\.\d+ r ", line)) for line in rows) > 2
 
 
 def test_zoom_looks_refuses_bad_arguments(capsys, dope_weights):
