@@ -137,6 +137,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--checkpoint-every", type=int, default=500, metavar="N", help="steps between checkpoints"
     )
     parser.add_argument("--log-every", type=int, default=10, metavar="N", help="steps between log messages")
+    parser.add_argument(
+        "--snapshot-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="also keep the weights every N steps as OUT/model_stepNNNNNN.safetensors (learning curves)",
+    )
     parser.add_argument("--device", choices=("auto", "cpu", "cuda"), default="auto")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
@@ -314,6 +321,7 @@ def _run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         rerun=args.rerun,
         rerun_every=args.rerun_every,
+        snapshot_every=args.snapshot_every,
     )
     if result.rank != 0:
         return 0

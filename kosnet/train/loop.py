@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT = "checkpoint.pt"
 WEIGHTS = "model.safetensors"
+SNAPSHOT = "model_step{step:06d}.safetensors"
 LOG = "log.jsonl"
 
 RESUME_FIELDS = (
@@ -205,6 +206,7 @@ def train(
     progress: bool = True,
     rerun: str | Path | None = None,
     rerun_every: int = 50,
+    snapshot_every: int | None = None,
 ) -> TrainResult:
     """Train (or resume training) a network on ``dataset``.
 
@@ -222,6 +224,9 @@ def train(
         rerun: a ``.rrd`` file to record losses and samples to (rank 0;
             :class:`~kosnet.train.recorder.TrainingRecorder`), or None.
         rerun_every: steps between recorded samples.
+        snapshot_every: every this many steps (before the last), also write the weights as they are
+            then to ``model_step{STEP:06d}.safetensors`` with a sidecar (rank 0), the checkpoints of a
+            learning curve; None for none. A resumed run keeps the snapshots already written.
 
     Returns:
         A :class:`TrainResult`.
@@ -233,16 +238,23 @@ def train(
         TrainingError: a non-finite loss.
     """
     out = Path(out_dir)
+    if snapshot_every is not None and (
+        isinstance(snapshot_every, bool) or not isinstance(snapshot_every, int) or snapshot_every < 1
+    ):
+        raise field_error(TrainConfigError, "snapshot_every", "a positive integer or None", snapshot_every)
     info = init_distributed(config.device)
     try:
-        return _train(config, dataset, out, info, train_command, data_seeds, progress, rerun, rerun_every)
+        return _train(
+            config, dataset, out, info, train_command, data_seeds, progress, rerun, rerun_every,
+            snapshot_every,
+        )
     finally:
         if info.owns_group:
             torch.distributed.destroy_process_group()
 
 
 def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
-    config, dataset, out, info, train_command, data_seeds, progress, rerun, rerun_every
+    config, dataset, out, info, train_command, data_seeds, progress, rerun, rerun_every, snapshot_every
 ) -> TrainResult:
     from tqdm import tqdm
 
@@ -356,6 +368,21 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
             },
         )
 
+    def save_weights_at(at_step: int) -> None:
+        if not info.is_main:
+            return
+        save_weights(
+            model,
+            out / SNAPSHOT.format(step=at_step),
+            input_size=input_size,
+            train_command=train_command,
+            data_seeds=data_seeds if data_seeds is not None else getattr(dataset, "data_seeds", None),
+            metrics={
+                "steps": at_step, "epochs": at_step / steps_per_epoch, "images": at_step * config.batch_size
+            },
+            extra={"train_config": config.to_json(), "stride": model.stride, "snapshot_of_steps": total},
+        )
+
     last_saved = step
     consistent = True
     throughput: list[float] = []
@@ -422,6 +449,8 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
                     log.info(
                         "step %d/%d loss %.5g lr %.3g %.1f img/s", step, total, values[0], lr, images_per_s
                     )
+                if snapshot_every is not None and step % snapshot_every == 0 and step < total:
+                    save_weights_at(step)
                 if step % config.checkpoint_every == 0 or step == total:
                     checkpoint()
                     last_saved = step

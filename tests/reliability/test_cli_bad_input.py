@@ -667,6 +667,7 @@ simple("train/input-size-not-multiple-of-8", _train_args("--input-size", "60x60"
 simple("train/input-size-garbage", _train_args("--input-size", "big"), "input_size")
 simple("train/nan-learning-rate", _train_args("--lr", "nan"), "lr", "nan")
 simple("train/zero-checkpoint-every", _train_args("--checkpoint-every", "0"), "checkpoint_every")
+simple("train/zero-snapshot-every", _train_args("--snapshot-every", "0"), "snapshot_every")
 simple("train/unknown-object", _train_args("--objects", "teapot"), "objects", "teapot")
 simple("train/unknown-loss-head", _train_args("--loss-weight", "nose=1"), "loss_weights", "nose")
 simple("train/loss-weight-not-a-number", _train_args("--loss-weight", "azimuth=lots"), "loss_weight")

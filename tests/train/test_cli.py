@@ -172,6 +172,7 @@ def test_steps_and_epochs_are_exclusive():
         (["--angle-ce", "-1"], "angle_ce"),
         (["--angle-ce", "nan"], "angle_ce"),
         (["--rerun-every", "0"], "rerun_every"),
+        (["--snapshot-every", "0"], "snapshot_every"),
     ],
 )
 def test_bad_angle_ce_and_rerun_every_are_one_line_errors(tmp_path, fake_dataset, capsys, extra, field):
@@ -221,3 +222,12 @@ def test_zoom_flags_reach_the_dataset_and_bad_values_are_one_line_errors(tmp_pat
         assert cli.run(_parse([*argv, "--out", str(tmp_path / "bad"), flag, bad])) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and field in err, err
+
+
+def test_snapshot_every_reaches_the_run(tmp_path, fake_dataset, capsys):
+    out = tmp_path / "o"
+    argv = ["--data", "d", "--out", str(out), "--steps", "3", "--batch-size", "2", "--input-size", "32x32"]
+    assert cli.run(_parse([*argv, "--no-progress", "--snapshot-every", "2"])) == 0
+    assert sorted(f.name for f in out.glob("model_step*.safetensors")) == ["model_step000002.safetensors"]
+    meta = json.loads((out / "model_step000002.json").read_text())
+    assert meta["metrics"]["steps"] == 2 and meta["snapshot_of_steps"] == 3

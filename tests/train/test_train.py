@@ -60,6 +60,36 @@ def test_resume_matches_straight_run(tmp_path, precision):
     )
 
 
+def test_snapshots_are_the_weights_of_a_run_stopped_at_their_step(tmp_path):
+    # A learning curve's checkpoints: the snapshot at step 4 of an 8-step run holds the same weights
+    # as a 4-step run (the schedule is by step), and a resumed run keeps the snapshots it has.
+    data = SyntheticKosDataset(6, (32, 32), "kosnet-kp2", augment=True)
+    base = dict(batch_size=2, precision="fp32", lr_decay_every_steps=2, checkpoint_every=3)
+    train(TrainConfig(steps=6, **base), data, tmp_path / "a", progress=False, snapshot_every=4)
+    short = train(TrainConfig(steps=4, **base), data, tmp_path / "b", progress=False)
+    snapshot, meta = load_weights(tmp_path / "a" / "model_step000004.safetensors")
+    assert meta["metrics"]["steps"] == 4 and meta["metrics"]["images"] == 8
+    assert sorted(f.name for f in (tmp_path / "a").glob("model_step*")) == [
+        "model_step000004.json", "model_step000004.safetensors"
+    ]  # none at the last step: that is model.safetensors
+    ours, theirs = snapshot.state_dict(), short.model.state_dict()
+    for key in theirs:
+        assert torch.allclose(ours[key].float(), theirs[key].float(), atol=1e-5, rtol=0), key
+    resumed = train(TrainConfig(steps=9, **base), data, tmp_path / "a", progress=False, snapshot_every=4)
+    assert resumed.start_step == 6
+    assert sorted(f.name for f in (tmp_path / "a").glob("model_step*.safetensors")) == [
+        "model_step000004.safetensors", "model_step000008.safetensors"
+    ]
+
+
+def test_snapshot_every_must_be_positive(tmp_path):
+    data = SyntheticKosDataset(2, (32, 32), "dope")
+    config = TrainConfig(arch="dope", steps=1, batch_size=2, precision="fp32")
+    for bad in (0, -2, 1.5, True):
+        with pytest.raises(TrainConfigError, match="snapshot_every"):
+            train(config, data, tmp_path, progress=False, snapshot_every=bad)
+
+
 def test_interrupted_log_lines_are_dropped_on_resume(tmp_path):
     data = SyntheticKosDataset(4, (32, 32), "dope")
     config = TrainConfig(arch="dope", steps=2, batch_size=2, precision="fp32")
