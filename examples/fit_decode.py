@@ -90,10 +90,7 @@ def _zooms(text: str, max_radius_px: float) -> list[Any]:
 
 def _score(result: Any) -> dict[str, float]:
     """Per object: its AUC in the metric that suits it (ADI when symmetric)."""
-    return {
-        name: float(s["auc_adi"] if s["metric"] == "adi" else s["auc_add"])
-        for name, s in ((n, o.summary()) for n, o in result.objects.items())
-    }
+    return {name: o.metric_auc() for name, o in result.objects.items()}
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -129,15 +129,15 @@ def _evaluate(images: int, weights: str, sha: str, data: str, zoom, max_images: 
 
     predictor = Predictor(weights, decode=DecodeConfig(), zoom=zoom)
     bar = lambda it: tqdm(it, desc=f"{images} images", unit="img", disable=None, leave=False)  # noqa: E731
-    result = evaluate(predictor, BopDataset(data), max_images=max_images, progress=bar).to_json()
+    result = evaluate(predictor, BopDataset(data), max_images=max_images, progress=bar)
     auc, recall, metric = {}, {}, {}
-    for name, row in result["objects"].items():
-        if not row["n"]:  # not in the data: no figure rather than a zero
+    for name, obj in result.objects.items():
+        if not obj.add_m:  # not in the data: no figure rather than a zero
             continue
-        metric[name] = row["metric"]
-        auc[name] = float(row["auc_adi"] if row["metric"] == "adi" else row["auc_add"])
-        recall[name] = float(row["recall"])
-    cal = result["calibration"]
+        metric[name] = obj.metric
+        auc[name] = obj.metric_auc()
+        recall[name] = obj.detected / len(obj.add_m)
+    cal = result.calibration()
     return CurvePoint(images, weights, sha, auc, recall, metric, cal.get("coverage_90"), cal.get("nll"))
 
 

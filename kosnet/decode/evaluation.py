@@ -63,6 +63,16 @@ class ObjectResult:
         for key, value in errors.items():
             self.budget.setdefault(key, []).append(value)
 
+    @property
+    def metric(self) -> str:
+        """The metric that suits the object: ``"adi"`` when it is symmetric, else ``"add"``."""
+        return "adi" if self.symmetric else "add"
+
+    def metric_auc(self) -> float:
+        """The AUC in :attr:`metric` (0 when the data holds none of the object)."""
+        errors = self.adi_m if self.symmetric else self.add_m
+        return auc(errors) if errors else 0.0
+
     def summary(self) -> dict[str, Any]:
         """``{"auc_add", "auc_adi", "recall", "n"}``, the median rotation error of matched instances and
         ``error_budget``: the median of each :func:`kos_errors` entry over them."""
@@ -78,7 +88,7 @@ class ObjectResult:
             "recall": self.detected / n if n else 0.0,
             "n": n,
             "median_rotation_error_deg": float(np.median(rot)) if rot else None,
-            "metric": "adi" if self.symmetric else "add",
+            "metric": self.metric,
             "error_budget": budget,
         }
 

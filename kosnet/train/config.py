@@ -89,11 +89,11 @@ class TrainConfig:
             raise field_error(TrainConfigError, "steps", "a positive integer", self.steps)
         if self.epochs is not None and not (math.isfinite(self.epochs) and self.epochs > 0):
             raise field_error(TrainConfigError, "epochs", "a positive number", self.epochs)
-        _positive_int("batch_size", self.batch_size)
-        _positive_int("log_every", self.log_every)
-        _positive_int("checkpoint_every", self.checkpoint_every)
+        positive_int("batch_size", self.batch_size)
+        positive_int("log_every", self.log_every)
+        positive_int("checkpoint_every", self.checkpoint_every)
         if self.lr_decay_every_steps is not None:
-            _positive_int("lr_decay_every_steps", self.lr_decay_every_steps)
+            positive_int("lr_decay_every_steps", self.lr_decay_every_steps)
         if not (isinstance(self.num_workers, int) and self.num_workers >= 0):
             raise field_error(TrainConfigError, "num_workers", "an integer >= 0", self.num_workers)
         for name, low in (("lr", 0.0), ("lr_decay_every_epochs", 0.0)):
@@ -130,6 +130,6 @@ class TrainConfig:
         return hash(json.dumps(self.to_json(), sort_keys=True))
 
 
-def _positive_int(name: str, value: Any) -> None:
+def positive_int(name: str, value: Any) -> None:
     if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
         raise field_error(TrainConfigError, name, "a positive integer", value)

@@ -29,7 +29,7 @@ from kosnet.errors import DataError, KosnetError, field_error
 from kosnet.model.factory import build
 from kosnet.model.weights import atomic_write, load_weights, save_weights
 from kosnet.train.checkpoint import get_rng_state, load_checkpoint, save_checkpoint, set_rng_state
-from kosnet.train.config import TrainConfig, TrainConfigError
+from kosnet.train.config import TrainConfig, TrainConfigError, positive_int
 from kosnet.train.data import ResumableSampler, SeededSamples
 from kosnet.train.distributed import DistInfo, all_reduce_mean, init_distributed
 from kosnet.train.loss import belief_loss, check_batch
@@ -238,10 +238,8 @@ def train(
         TrainingError: a non-finite loss.
     """
     out = Path(out_dir)
-    if snapshot_every is not None and (
-        isinstance(snapshot_every, bool) or not isinstance(snapshot_every, int) or snapshot_every < 1
-    ):
-        raise field_error(TrainConfigError, "snapshot_every", "a positive integer or None", snapshot_every)
+    if snapshot_every is not None:
+        positive_int("snapshot_every", snapshot_every)
     info = init_distributed(config.device)
     try:
         return _train(
@@ -368,19 +366,18 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
             },
         )
 
-    def save_weights_at(at_step: int) -> None:
-        if not info.is_main:
-            return
+    seeds = data_seeds if data_seeds is not None else getattr(dataset, "data_seeds", None)
+
+    def publish(name: str, metrics: dict[str, Any], **extra: Any) -> None:
+        """The weights as they are now, with their sidecar (rank 0 calls this)."""
         save_weights(
             model,
-            out / SNAPSHOT.format(step=at_step),
+            out / name,
             input_size=input_size,
             train_command=train_command,
-            data_seeds=data_seeds if data_seeds is not None else getattr(dataset, "data_seeds", None),
-            metrics={
-                "steps": at_step, "epochs": at_step / steps_per_epoch, "images": at_step * config.batch_size
-            },
-            extra={"train_config": config.to_json(), "stride": model.stride, "snapshot_of_steps": total},
+            data_seeds=seeds,
+            metrics=metrics,
+            extra={"train_config": config.to_json(), "stride": model.stride, **extra},
         )
 
     last_saved = step
@@ -449,8 +446,10 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
                     log.info(
                         "step %d/%d loss %.5g lr %.3g %.1f img/s", step, total, values[0], lr, images_per_s
                     )
-                if snapshot_every is not None and step % snapshot_every == 0 and step < total:
-                    save_weights_at(step)
+                if info.is_main and snapshot_every and step % snapshot_every == 0 and step < total:
+                    so_far = {"steps": step, "epochs": step / steps_per_epoch}
+                    so_far["images"] = step * config.batch_size
+                    publish(SNAPSHOT.format(step=step), so_far, snapshot_of_steps=total)
                 if step % config.checkpoint_every == 0 or step == total:
                     checkpoint()
                     last_saved = step
@@ -473,15 +472,7 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
         if input_size is None:  # resumed at or past the end: read the size from one sample
             sample = dataset[0]["image"]
             input_size = [int(sample.shape[-1]), int(sample.shape[-2])]
-        save_weights(
-            model,
-            out / WEIGHTS,
-            input_size=input_size,
-            train_command=train_command,
-            data_seeds=data_seeds if data_seeds is not None else getattr(dataset, "data_seeds", None),
-            metrics=metrics,
-            extra={"train_config": config.to_json(), "stride": model.stride},
-        )
+        publish(WEIGHTS, metrics)
     if info.distributed:
         torch.distributed.barrier()
     return TrainResult(

@@ -83,3 +83,15 @@ def test_radius_scale_fit_is_the_median_ratio_over_all_objects():
     with pytest.raises(KosnetError) as err:
         EvalResult({"mug": ObjectResult("mug", False)}, images=0, weights="w").radius_scale_fit()
     assert err.value.field == "radius_scale"
+
+
+def test_metric_auc_is_adi_for_a_symmetric_object_and_add_otherwise():
+    from kosnet.decode.evaluation import ObjectResult
+
+    mug, plate = ObjectResult("mug", False), ObjectResult("plate", True)
+    for obj in (mug, plate):
+        obj.add_m, obj.adi_m = [0.08, float("inf")], [0.01, 0.02]
+    assert (mug.metric, plate.metric) == ("add", "adi")
+    assert mug.metric_auc() == mug.summary()["auc_add"] and plate.metric_auc() == plate.summary()["auc_adi"]
+    assert plate.metric_auc() > mug.metric_auc() > 0.0
+    assert ObjectResult("box", False).metric_auc() == 0.0
