@@ -14,8 +14,9 @@ training images, and the images at which that line would cross each ``--target``
 they are, an extrapolation.
 
 With ``--json OUT`` the figures are written after every point, and a rerun with the same OUT keeps the
-points already there whose weights (sha256), data, looks and image count match: add a checkpoint
-to a curve without decoding the others again. With no DATA it renders a tiny dataset (two images),
+points already there whose weights (sha256), data (the sha256 of its ground truth, so a copy at
+another path matches), looks and image count match: add a checkpoint to a curve without decoding
+the others again. With no DATA it renders a tiny dataset (two images),
 so that the script runs anywhere. Run it on validation data, not on the test set.
 """
 
@@ -155,7 +156,11 @@ def _run(args: argparse.Namespace, points: list[tuple[int, str]], targets: dict[
         from kosnet.data.generator import render_scratch_dataset
         objects = read_weights_meta(resolve_weights(points[0][1]))["objects"]
         data = render_scratch_dataset(list(objects), seed=777, prefix="kosnet_curve_")
-    setting = {"data": str(Path(data).resolve()), "zoom": args.zoom, "max_images": args.max_images}
+    from kosnet.data.bop import BopDataset
+
+    # The data are matched by their ground truth, not their path: a curve resumes on another machine.
+    setting = {"data_sha256": BopDataset(data).ground_truth_sha256(), "zoom": args.zoom,
+               "max_images": args.max_images}
     out = Path(args.json) if args.json else None
     kept: dict[tuple[int, str], CurvePoint] = {}
     if out is not None and out.exists():
@@ -178,10 +183,10 @@ def _run(args: argparse.Namespace, points: list[tuple[int, str]], targets: dict[
         )
         print(f"{images:>9} images  {cells}  [{weights}]")
         if out is not None:
-            _write(out, setting, done)
+            _write(out, setting, str(data), done)
     fits = _report_fits(done, args.fit_last, targets)
     if out is not None:
-        _write(out, setting, done, fits)
+        _write(out, setting, str(data), done, fits)
     if args.plot:
         _plot(done, fits, targets, Path(args.plot), args.fit_last)
         print(f"wrote {args.plot}")
@@ -209,9 +214,9 @@ def _report_fits(done: list[CurvePoint], fit_last: int, targets: dict[str, float
     return fits
 
 
-def _write(out: Path, setting: dict, done: list[CurvePoint], fits: dict | None = None) -> None:
+def _write(out: Path, setting: dict, data: str, done: list[CurvePoint], fits: dict | None = None) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
-    doc = {"setting": setting, "points": [asdict(p) for p in done]}
+    doc = {"setting": setting, "data": data, "points": [asdict(p) for p in done]}
     if fits is not None:
         doc["fits"] = fits
     tmp = out.with_name(out.name + ".tmp")

@@ -23,6 +23,7 @@ frame (see ``bop_models.align_symmetry_axis`` for real datasets whose symmetry a
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 from collections import OrderedDict
@@ -494,6 +495,24 @@ class BopDataset:
 
     def scene_dir(self, scene_id: int) -> Path:
         return self.split_dir / f"{scene_id:06d}"
+
+    def ground_truth_sha256(self) -> str:
+        """A sha256 over what identifies this dataset's ground truth, wherever it lies.
+
+        It hashes the split's name, each scene's number, ``scene_gt.json`` and ``scene_camera.json``
+        (in scene order) and ``models/models_info.json``; the images are not read (a render seed
+        changes the poses and cameras with them). Use it to tell whether two paths hold the same
+        data, for instance to resume an evaluation on another machine.
+        """
+        digest = hashlib.sha256(self.split.encode())
+        for s in self.scene_ids:
+            digest.update(f"/{s:06d}".encode())
+            for name in ("scene_gt.json", "scene_camera.json"):
+                digest.update((self.scene_dir(s) / name).read_bytes())
+        info = self.root / "models" / "models_info.json"
+        if info.is_file():
+            digest.update(info.read_bytes())
+        return digest.hexdigest()
 
     def image_ids(self, scene_id: int) -> tuple[int, ...]:
         """The image ids of a scene, in order."""

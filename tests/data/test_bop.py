@@ -54,6 +54,21 @@ def test_round_trip_poses_cameras_labels(tmp_path):
     assert not [p for p in tmp_path.rglob("*") if p.name.startswith(".")]  # no temporary files left
 
 
+def test_ground_truth_sha256_follows_the_data_not_its_path(tmp_path):
+    import shutil
+
+    write_fake_dataset(tmp_path / "a", scenes=2, images=2)
+    shutil.copytree(tmp_path / "a", tmp_path / "b")
+    first = BopDataset(tmp_path / "a").ground_truth_sha256()
+    assert len(first) == 64 and BopDataset(tmp_path / "b").ground_truth_sha256() == first
+    assert BopDataset(tmp_path / "a", scenes=[0]).ground_truth_sha256() != first  # another subset
+    gt = tmp_path / "b" / "train" / "000001" / "scene_gt.json"
+    doc = json.loads(gt.read_text())
+    doc["0"][0]["cam_t_m2c"][2] += 1.0  # one millimetre further
+    gt.write_text(json.dumps(doc))
+    assert BopDataset(tmp_path / "b").ground_truth_sha256() != first
+
+
 def test_written_json_is_bop_text(tmp_path):
     write_fake_dataset(tmp_path, scenes=1, images=2, labels=False)
     gt = json.loads((tmp_path / "train" / "000000" / "scene_gt.json").read_text())

@@ -15,6 +15,7 @@ import importlib.util
 import json
 import math
 import re
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -519,6 +520,10 @@ def test_zoom_looks_draws_every_look_of_the_shipped_network(tmp_path, capsys):
 
     assert len(Predictor("kosnet-kp7-small").zoom_config.zooms) == 4
     assert max(len(re.findall(r"x\d\.\d+ r ", line)) for line in rows) > 2
+    # mirrored looks are drawn after the others and say so
+    assert example.main(["--zoom", "1.5,mirror", "--rows", "1", "--out", str(out)]) == 0
+    (row,) = [line for line in capsys.readouterr().out.splitlines() if "first look r" in line]
+    assert "x1.00 mirrored r" in row and row.index("x1.50 r") < row.index("x1.00 mirrored r")
 
 
 def test_zoom_looks_refuses_bad_arguments(capsys, dope_weights):
@@ -636,7 +641,13 @@ def test_learning_curve_scores_each_point_and_resumes_from_its_json(tmp_path, ca
     out.write_text(json.dumps(doc))
     assert example.main(argv) == 0
     assert json.loads(out.read_text())["points"][0]["auc"]["mug"] == 0.123
-    # ... and decodes again when the setting changed.
+    # The data are known by their ground truth: a copy elsewhere resumes too ...
+    moved = tmp_path / "moved"
+    shutil.copytree(tiny_dataset, moved)
+    assert example.main([str(moved), *argv[1:]]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["points"][0]["auc"]["mug"] == 0.123 and doc["data"] == str(moved)
+    # ... and it decodes again when the setting changed.
     assert example.main([*argv, "--max-images", "1"]) == 0
     assert json.loads(out.read_text())["points"][0]["auc"]["mug"] != 0.123
 
