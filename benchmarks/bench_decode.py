@@ -5,7 +5,8 @@ decoder does the work it does on a trained network's output.
 
 The ``predict`` rows time the whole ``Predictor.predict`` of the shipped KP7 network on a rendered
 128x128 image of three mugs, with one look (the baseline) and with the second looks of
-:mod:`kosnet.decode.zoom`, in turn, so that drifting load hits both alike.
+:mod:`kosnet.decode.zoom` (the shipped ones, with their mirror images when the sidecar sets them, and
+the same without), in turn, so that drifting load hits all alike.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import math
 import statistics
 import time
+from dataclasses import replace
 
 
 def run(quick: bool = False) -> list[dict]:
@@ -91,9 +93,14 @@ def _predict_rows(quick: bool) -> list[dict]:
         "zoom 1.4,1.8": Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.4, 1.8))),
     }
     shipped = Predictor("kosnet-kp7-small")  # the sidecar's looks
-    looks = shipped.zoom_config.zooms
-    if shipped.zoom_config.enabled and looks != (1.4, 1.8):
-        predictors["zoom " + ",".join(f"{z:g}" for z in looks) + " (shipped)"] = shipped
+    cfg = shipped.zoom_config
+    if cfg.enabled and (cfg.zooms, cfg.mirror) != ((1.4, 1.8), False):
+        label = ",".join([*(f"{z:g}" for z in cfg.zooms), *(["mirror"] if cfg.mirror else [])])
+        predictors[f"zoom {label} (shipped)"] = shipped
+        if cfg.mirror:  # the same looks without their mirror images, for the mirror's cost
+            predictors[f"zoom {label.removesuffix(',mirror')}"] = Predictor(
+                "kosnet-kp7-small", zoom=replace(cfg, mirror=False)
+            )
     times: dict[str, list[float]] = {k: [] for k in predictors}
     found: dict[str, int] = {}
     for _ in range(5 if quick else 30):

@@ -28,7 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("data", nargs="?", default=None, help="BOP dataset (default: render a tiny one)")
     parser.add_argument("--weights", default="kosnet-kp7-small", help="shipped name or .safetensors path")
-    parser.add_argument("--zoom", default="auto", help="second looks: auto (the sidecar's), off or Z1,Z2")
+    parser.add_argument(
+        "--zoom", default="auto", help="second looks: auto (the sidecar's), off or Z1,Z2[,mirror]"
+    )
     parser.add_argument("--max-images", type=int, default=None)
     parser.add_argument("--json", metavar="OUT", help="also write the figures as JSON")
     args = parser.parse_args(argv)

@@ -6,8 +6,8 @@ Three steps, each made of full evaluations (:func:`kosnet.decode.evaluation.eval
 validation images, with the weights' own decode settings as the starting point:
 
 1. **Second looks.** Each candidate of ``--zooms`` (sets of magnifications separated by ``;``,
-   ``off`` for none) is scored by the mean over objects of its AUC (ADD, or ADI for a symmetric
-   object); the best is kept.
+   ``off`` for none, ``mirror`` among them for the mirrored looks of ``ZoomConfig.mirror``) is
+   scored by the mean over objects of its AUC (ADD, or ADI for a symmetric object); the best is kept.
 2. **Radius scale.** Under that zoom, the median ratio of true to decoded bounding-circle radius of the
    matched instances gives ``DecodeConfig.radius_scale``
    (:meth:`kosnet.decode.evaluation.EvalResult.radius_scale_fit`): the depth is inversely
@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--weights", default="kosnet-kp7-small", help="shipped name or .safetensors path")
     parser.add_argument(
         "--zooms",
-        default="1.4,1.8;1.4,1.8,2.2,2.6",
+        default="1.4,1.8;1.4,1.8,2.2,2.6;1.4,1.8,2.2,2.6,mirror",
         help="candidate second looks, ';'-separated (each 'off' or magnifications like 1.4,1.8)",
     )
     parser.add_argument("--max-radius-px", type=float, default=40.0, help="ZoomConfig.max_radius_px")
@@ -76,7 +76,7 @@ def _positives(text: str, flag: str, like: str) -> list[float]:
 
 
 def _zooms(text: str, max_radius_px: float) -> list[Any]:
-    from kosnet.decode.zoom import ZoomConfig, parse_zoom
+    from kosnet.decode.zoom import parse_zoom
     from kosnet.errors import KosnetError, field_error
 
     out = []
@@ -84,8 +84,13 @@ def _zooms(text: str, max_radius_px: float) -> list[Any]:
         z = parse_zoom(part, field="--zooms")
         if z is None:
             raise field_error(KosnetError, "--zooms", "'off' or magnifications like 1.4,1.8 (not auto)", part)
-        out.append(ZoomConfig(zooms=z.zooms, max_radius_px=max_radius_px) if z.enabled else z)
+        out.append(replace(z, max_radius_px=max_radius_px) if z.enabled else z)
     return out
+
+
+def _zoom_label(z: Any) -> str:
+    """``1.4,1.8``, ``1.4,1.8,mirror`` or ``off``: the ``--zoom`` text of a ZoomConfig."""
+    return ",".join([*map(str, z.zooms), *(["mirror"] if z.mirror else [])]) or "off"
 
 
 def _score(result: Any) -> dict[str, float]:
@@ -125,10 +130,10 @@ def _run(args: argparse.Namespace) -> int:
     zoom_rows = []
     for z in zooms:
         predictor.zoom_config = z
-        result = run(f"zoom {','.join(map(str, z.zooms)) or 'off'}")
+        result = run(f"zoom {_zoom_label(z)}")
         scores = _score(result)
         zoom_rows.append((sum(scores.values()) / max(len(scores), 1), z, scores, result))
-        print(f"zoom {list(z.zooms) or 'off'}: " + ", ".join(f"{n} {v:.3f}" for n, v in scores.items()))
+        print(f"zoom {_zoom_label(z)}: " + ", ".join(f"{n} {v:.3f}" for n, v in scores.items()))
     _, zoom, _, at_zoom = max(zoom_rows, key=lambda row: row[0])
     scale, n_fit = at_zoom.radius_scale_fit(base.radius_scale)
     print(f"radius_scale {scale:.4f} (median of {n_fit} matched instances, "
@@ -170,7 +175,8 @@ def _run(args: argparse.Namespace) -> int:
             "data": str(data),
             "images": at_zoom.images,
             "zoom": [
-                {"zooms": list(z.zooms), "max_radius_px": z.max_radius_px if z.enabled else None, "auc": s}
+                {"zooms": list(z.zooms), "mirror": z.mirror,
+                 "max_radius_px": z.max_radius_px if z.enabled else None, "auc": s}
                 for _, z, s, _ in zoom_rows
             ],
             "radius_scale_instances": n_fit,

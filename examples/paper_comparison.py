@@ -39,8 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--zoom",
         default="auto",
-        metavar="auto|off|Z1,Z2",
-        help="second looks through magnified crops (auto: each network's sidecar setting)",
+        metavar="auto|off|Z1,Z2[,mirror]",
+        help="second looks through magnified (and with 'mirror' mirrored) crops "
+        "(auto: each network's sidecar setting)",
     )
     parser.add_argument(
         "--seed", type=int, default=777, help="seed of the tiny test set rendered when DATA is omitted"

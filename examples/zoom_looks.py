@@ -4,7 +4,9 @@
 
 One row per detection (the strongest few): the letterboxed network input with every detection's
 bounding circle, then each magnified look (:mod:`kosnet.decode.zoom`) with the circle that the
-network found in it, and the true circle (green) where the dataset has ground truth. It prints, per
+network found in it (with ``mirror`` in the looks, the crops of the image flipped left to right
+follow, drawn as the network saw them), and the true circle (green) where the dataset has ground
+truth. It prints, per
 detection, the radius each look read (in the original image's pixels), the pooled one and the truth.
 
 With no DATA it renders a tiny test set (two images), so that the script runs anywhere.
@@ -96,7 +98,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         obj = one_look.object_model(inst.name) if inst.name in {o.name for o in one_look.objects} else None
         if obj is not None and inst.cam_from_obj[2, 3] > 0:
             truths.setdefault(inst.name, []).append(kos_from_pose(inst.cam_from_obj, camera, obj))
-    n_cols = 1 + len(zoom.zooms)
+    n_cols = 1 + max(1, len(zoom.zooms) * (2 if zoom.mirror else 1) + int(zoom.mirror))
     fig, axes = plt.subplots(len(dets), n_cols, figsize=(2.6 * n_cols, 2.6 * len(dets)), squeeze=False)
     for row, det in enumerate(dets):
         ax = axes[row][0]
@@ -109,18 +111,19 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             ax, z, A = axes[row][col], look.zoom, look.crop_from_image
             ax.imshow(look.crop)
             _circle(ax, look.detection.center_px, look.detection.radius_px, "orange")
-            line.append(f"x{z:.2f} r {look.in_image.radius_px:.2f}")
+            tag = f"x{z:.2f}" + (" mirrored" if look.mirrored else "")
+            line.append(f"{tag} r {look.in_image.radius_px:.2f}")
             middle = (np.array(look.crop.shape[1::-1]) - 1) / 2.0
             for k in truths.get(det.object, []):
                 c = A[:, :2] @ k.center_px + A[:, 2]
                 if np.linalg.norm(c - middle) < 0.5 * k.radius_px * z * scale + 8:
                     _circle(ax, c, k.radius_px * z * scale, "lime", "--")
-            ax.set_title(f"look x{z:.2f}", fontsize=8)
+            ax.set_title(f"look {tag}", fontsize=8)
         for k in truths.get(det.object, []):
             if np.linalg.norm(k.center_px - det.center_px) < max(0.5 * k.radius_px, 8.0):
                 _circle(axes[row][0], to_input(k.center_px), k.radius_px * scale, "lime", "--")
         if looks[row]:
-            pooled = pool_detections([det, *(look.in_image for look in looks[row])])
+            pooled = pool_detections([det, *(look.in_image for look in looks[row])], zoom.hist_power)
             line.append(f"pooled r {pooled.radius_px:.2f}")
         near = [k for k in truths.get(det.object, []) if np.linalg.norm(k.center_px - det.center_px) < 8.0]
         if near:

@@ -17,7 +17,14 @@ import numpy as np
 
 from kosnet.decode.dope import DopeDetection, decode_dope
 from kosnet.decode.kos import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
-from kosnet.decode.zoom import ZoomConfig, crop_to_original, look_scales, pool_detections
+from kosnet.decode.zoom import (
+    ZoomConfig,
+    crop_to_original,
+    image_mirror,
+    look_scales,
+    mirror_histograms,
+    pool_detections,
+)
 from kosnet.errors import DataError, KosnetError, WeightsError, field_error
 from kosnet.geometry import CameraIntrinsics, gaussian_histogram, kos_from_pose
 from kosnet.geometry.bins import circular_bins, elevation_bins
@@ -123,6 +130,8 @@ class Look:
         crop_camera: the crop's intrinsics.
         crop_from_image: (2, 3) map from image pixels to crop pixels.
         detection: what the network found in the crop, in ``crop_camera`` (no pose).
+        mirrored: the crop was cut from the image flipped left to right (``ZoomConfig.mirror``);
+            ``crop_from_image`` includes the flip, and ``detection``'s angles are the mirror image's.
     """
 
     zoom: float
@@ -130,11 +139,14 @@ class Look:
     crop_camera: CameraIntrinsics
     crop_from_image: np.ndarray
     detection: Detection
+    mirrored: bool = False
 
     @property
     def in_image(self) -> Detection:
-        """The detection mapped back to the image's camera (:func:`kosnet.decode.zoom.crop_to_original`)."""
-        return crop_to_original(self.detection, self.crop_from_image)
+        """The detection mapped back to the image's camera (:func:`kosnet.decode.zoom.crop_to_original`;
+        a mirrored look's histograms through :func:`kosnet.decode.zoom.mirror_histograms`)."""
+        det = crop_to_original(self.detection, self.crop_from_image)
+        return mirror_histograms(det) if self.mirrored else det
 
 
 @dataclass(frozen=True)
@@ -338,7 +350,9 @@ class Predictor:
 
         All crops of an image run as one batch. In each crop, the detection of the same object nearest
         the crop's centre (within half its radius, at least ``gate_cells``) is the look; a crop that
-        shows none gives no look.
+        shows none gives no look. With ``zoom_config.mirror``, crops of the image flipped left to right
+        follow, at the first look's scale and then at each magnification, for the objects that are
+        mirror-symmetric (``ObjectModel.mirror_symmetric_x``).
 
         Args:
             image: the (H, W, 3) uint8 image the detections came from.
@@ -353,11 +367,23 @@ class Predictor:
 
         cfg, size = self.zoom_config, self.input_size
         scale = camera.letterboxed(*size)[1]
-        jobs: list[tuple[int, float, np.ndarray, CameraIntrinsics, np.ndarray]] = []
+        jobs: list[tuple[int, float, np.ndarray, CameraIntrinsics, np.ndarray, bool]] = []
         for i, det in enumerate(detections):
             for z in look_scales(det.radius_px * scale, cfg):
                 crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, size)
-                jobs.append((i, z, crop, crop_camera, A))
+                jobs.append((i, z, crop, crop_camera, A, False))
+        if cfg.mirror:
+            flip = image_mirror(camera.width)
+            flipped, flipped_camera = np.ascontiguousarray(image[:, ::-1]), camera.mirrored()
+            for i, det in enumerate(detections):
+                if not self.object_model(det.object).mirror_symmetric_x:
+                    continue
+                center = flip[:, :2] @ det.center_px + flip[:, 2]
+                for z in (1.0, *look_scales(det.radius_px * scale, cfg)):
+                    crop, crop_camera, A = zoom_crop(flipped, flipped_camera, center, scale * z, size)
+                    # crop_from_image = crop_from_flipped o flipped_from_image
+                    A = np.column_stack([A[:, :2] @ flip[:, :2], A[:, :2] @ flip[:, 2] + A[:, 2]])
+                    jobs.append((i, z, crop, crop_camera, A, True))
         looks: list[list[Look]] = [[] for _ in detections]
         if not jobs:
             return looks
@@ -365,7 +391,7 @@ class Predictor:
         maps = [m for b in range(0, len(crops), 16) for m in self.run_maps(crops[b : b + 16])]
         middle = (np.array(size, dtype=np.float64) - 1.0) / 2.0
         gate_px = cfg.gate_cells * self.decode_config.stride
-        for (i, z, crop, crop_camera, A), m in zip(jobs, maps, strict=True):
+        for (i, z, crop, crop_camera, A, mirrored), m in zip(jobs, maps, strict=True):
             name = detections[i].object
             found = [
                 d
@@ -376,7 +402,7 @@ class Predictor:
                 continue
             best = min(found, key=lambda d: float(np.linalg.norm(d.center_px - middle)))
             if float(np.linalg.norm(best.center_px - middle)) <= max(0.5 * best.radius_px, gate_px):
-                looks[i].append(Look(z, crop, crop_camera, A, best))
+                looks[i].append(Look(z, crop, crop_camera, A, best, mirrored))
         return looks
 
     def _second_looks(

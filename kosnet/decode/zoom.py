@@ -15,6 +15,15 @@ misread the radius cannot drag the others with it, histograms by the mean of the
 histograms (a linear opinion pool: it never makes a histogram sharper than its sharpest look, so
 calibration survives), and covariances by their mean (the looks see the same pixels, so their errors
 are not independent and the mean is not divided by the number of looks).
+
+Mirrored looks (``ZoomConfig.mirror``): for an object that is its own mirror image in its x = 0 plane
+(``ObjectModel.mirror_symmetric_x``; all the built-ins), the image flipped left to right is an image of
+the same object, in the camera :meth:`~kosnet.geometry.camera.CameraIntrinsics.mirrored`. With the
+camera mirror F = diag(-1, 1, 1) and the object's S = diag(-1, 1, 1), the pose seen there is
+R' = F R S, t' = F t, so the viewpoint is v' = S v (azimuth' = 180 deg - azimuth, the elevation
+unchanged) and the in-plane x direction is a' = -F a (inplane_x' = -inplane_x): the histograms map back
+by a permutation of their bins (:func:`mirror_histograms`), the pixels through u -> W - 1 - u
+(:func:`image_mirror`). The network's errors on the mirror image are partly its own, so the pool gains.
 """
 
 from __future__ import annotations
@@ -28,7 +37,15 @@ import numpy as np
 from kosnet.errors import KosnetError, field_error
 from kosnet.schema import Detection
 
-__all__ = ["ZoomConfig", "parse_zoom", "crop_to_original", "pool_detections", "look_scales"]
+__all__ = [
+    "ZoomConfig",
+    "parse_zoom",
+    "crop_to_original",
+    "pool_detections",
+    "look_scales",
+    "image_mirror",
+    "mirror_histograms",
+]
 
 
 @dataclass(frozen=True)
@@ -48,6 +65,8 @@ class ZoomConfig:
             the plain linear pool). The linear pool is broader than its sharpest look wherever the
             looks disagree; a power above 1, fitted for the lowest azimuth NLL on validation data
             (``examples/fit_decode.py``), takes that back. Detections without looks are unchanged.
+        mirror: also look at the image flipped left to right, at the first look's scale and at each of
+            ``zooms``, for objects that are mirror-symmetric (module docstring); this doubles the looks.
     """
 
     zooms: tuple[float, ...] = ()
@@ -55,6 +74,7 @@ class ZoomConfig:
     min_gain: float = 1.05
     gate_cells: float = 1.0
     hist_power: float = 1.0
+    mirror: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -76,15 +96,18 @@ class ZoomConfig:
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p) or p <= 0:
             raise field_error(KosnetError, "zoom.hist_power", "a finite number > 0", p)
         object.__setattr__(self, "hist_power", float(p))
+        if not isinstance(self.mirror, bool):
+            raise field_error(KosnetError, "zoom.mirror", "true or false", self.mirror)
 
     @property
     def enabled(self) -> bool:
-        return bool(self.zooms)
+        return bool(self.zooms) or self.mirror
 
 
 def parse_zoom(text: str, field: str = "zoom") -> ZoomConfig | None:
     """``"auto"`` -> None (the weights' sidecar setting), ``"off"`` -> no second looks,
-    ``"1.4,1.8"`` -> those magnifications (with the other defaults).
+    ``"1.4,1.8"`` -> those magnifications (with the other defaults), ``"1.4,1.8,mirror"`` -> those and
+    their mirror images (``ZoomConfig.mirror``), ``"mirror"`` -> the mirror image of the first look only.
 
     Raises:
         KosnetError: naming ``field`` for anything else.
@@ -94,12 +117,16 @@ def parse_zoom(text: str, field: str = "zoom") -> ZoomConfig | None:
         return None
     if value == "off":
         return ZoomConfig()
+    parts = [v.strip() for v in value.split(",")]
+    mirror = "mirror" in parts
     try:
-        zooms = tuple(float(v) for v in value.split(","))
+        zooms = tuple(float(v) for v in parts if v != "mirror")
     except ValueError:
-        raise field_error(KosnetError, field, "auto, off or magnifications like 1.4,1.8", text) from None
+        raise field_error(
+            KosnetError, field, "auto, off or magnifications like 1.4,1.8 (and 'mirror')", text
+        ) from None
     try:
-        return ZoomConfig(zooms=zooms)
+        return ZoomConfig(zooms=zooms, mirror=mirror)
     except KosnetError as err:
         raise field_error(KosnetError, field, "magnifications in (1, 8], like 1.4,1.8", text) from err
 
@@ -144,6 +171,32 @@ def crop_to_original(det: Detection, A: np.ndarray) -> Detection:
         radius_std_px=det.radius_std_px / s,
         cam_from_object=None,
         pose_covariance=None,
+    )
+
+
+def image_mirror(width: int) -> np.ndarray:
+    """(2, 3) map from an image's pixels to those of the image flipped left to right: u -> W - 1 - u."""
+    return np.array([[-1.0, 0.0, float(width) - 1.0], [0.0, 1.0, 0.0]])
+
+
+def mirror_histograms(det: Detection) -> Detection:
+    """``det``'s angle histograms as the mirror image sees them (module docstring); its own inverse.
+
+    With the bins centred at (k + 1/2) 360/n degrees, 180 deg - azimuth falls on bin n/2 - 1 - k and
+    -inplane_x on bin n - 1 - k, exactly. The elevation histogram is unchanged.
+
+    Raises:
+        KosnetError: an odd number of azimuth bins (no bin-to-bin mirror).
+    """
+    az = np.asarray(det.azimuth_hist)
+    ip = np.asarray(det.inplane_x_hist)
+    n_az, n_ip = az.size, ip.size
+    if n_az % 2:
+        raise field_error(KosnetError, "azimuth_hist", "an even number of bins to mirror", n_az)
+    return replace(
+        det,
+        azimuth_hist=az[(n_az // 2 - 1 - np.arange(n_az)) % n_az].copy(),
+        inplane_x_hist=ip[n_ip - 1 - np.arange(n_ip)].copy(),
     )
 
 

@@ -146,6 +146,15 @@ class CameraIntrinsics:
             max(1, round(self.height * sy)),
         )
 
+    def mirrored(self) -> CameraIntrinsics:
+        """Intrinsics of the image flipped left to right (``image[:, ::-1]``): pixel u becomes W - 1 - u.
+
+        The flipped image is what this camera would see of the world mirrored in its y-z plane
+        (x_cam -> -x_cam), so it is a proper pinhole image with the principal point mirrored too.
+        """
+        cx = self.width - 1.0 - self.cx
+        return CameraIntrinsics(self.fx, self.fy, cx, self.cy, self.width, self.height)
+
     def cropped(self, x0: int, y0: int, width: int, height: int) -> CameraIntrinsics:
         """Intrinsics of the crop whose top-left pixel is (x0, y0) in this image."""
         return CameraIntrinsics(self.fx, self.fy, self.cx - x0, self.cy - y0, width, height)

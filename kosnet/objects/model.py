@@ -62,6 +62,25 @@ class ObjectModel:
         d = np.linalg.norm(hull[:, None, :] - hull[None, :, :], axis=-1)
         return float(d.max())
 
+    @cached_property
+    def mirror_symmetric_x(self) -> bool:
+        """Whether the mesh is its own mirror image in the object's x = 0 plane (x -> -x).
+
+        The built-ins all are (the mug's handle points along +y, in that plane). Then the image of the
+        object flipped left to right is an image of the same object, and the second looks can use it
+        (``ZoomConfig.mirror``). Measured on surface samples: the farthest mirrored sample from the mesh's
+        samples must be within 1.5 times the farthest unmirrored one (the sampling's own spacing). Only
+        the shape is tested: an object whose texture is not mirror-symmetric (a printed logo) is not.
+        """
+        from scipy.spatial import cKDTree
+
+        dense, _ = trimesh.sample.sample_surface(self.mesh, 20000, seed=0)
+        probe, _ = trimesh.sample.sample_surface(self.mesh, 2000, seed=1)
+        tree = cKDTree(np.asarray(dense))
+        spacing = float(tree.query(probe)[0].max())
+        mirrored = float(tree.query(np.asarray(probe) * [-1.0, 1.0, 1.0])[0].max())
+        return mirrored <= 1.5 * spacing + 1e-9 * self.diameter
+
     @property
     def north_point(self) -> np.ndarray:
         """N = (0, 0, h): where the +z axis leaves the 3D bounding box."""

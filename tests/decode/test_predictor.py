@@ -158,6 +158,7 @@ def test_shipped_kp7_network_carries_the_second_looks_that_won_on_validation():
         "zooms": best["zooms"],
         "max_radius_px": best["max_radius_px"],
         "hist_power": power,
+        "mirror": best.get("mirror", False),
     }
     assert Predictor("kosnet-kp7-small").zoom_config == ZoomConfig(**meta["zoom"])
     assert not Predictor("kosnet-small").zoom_config.enabled  # it did not help the KP2 network

@@ -1,6 +1,7 @@
 """Zoomed second looks: crop geometry against cv2.projectPoints, the map back, pooling, the Predictor path."""
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -9,7 +10,7 @@ import pytest
 from kosnet.data.crop import zoom_crop
 from kosnet.decode.zoom import ZoomConfig, crop_to_original, look_scales, pool_detections
 from kosnet.errors import KosnetError, WeightsError
-from kosnet.geometry import kos_from_pose
+from kosnet.geometry import CameraIntrinsics, kos_from_pose
 from kosnet.objects import load_object
 from kosnet.schema import Detection
 from tests.helpers import default_camera, random_pose_in_view
@@ -226,3 +227,151 @@ def test_second_looks_are_the_crops_and_picks_that_are_pooled(mug_scene):
     (pooled,) = predictor.predict(image, cam, objects=["mug"]).view.detections
     expected = pool_detections([first.detections[0], *(look.in_image for look in looks)])
     assert pooled.radius_px == pytest.approx(expected.radius_px)
+
+
+# ---- mirrored looks ----------------------------------------------------------------------------------
+
+F_MIRROR = np.diag([-1.0, 1.0, 1.0])
+
+
+def _mirrored_pose(T):
+    """The pose the left-right flipped image shows of a mirror-symmetric object: R' = F R S, t' = F t."""
+    out = np.eye(4)
+    out[:3, :3] = F_MIRROR @ T[:3, :3] @ F_MIRROR
+    out[:3, 3] = F_MIRROR @ T[:3, 3]
+    return out
+
+
+def _circ(a, b):
+    return abs((a - b + math.pi) % (2 * math.pi) - math.pi)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_the_mirror_image_shows_the_mirrored_pose_with_the_mapped_kos(seed):
+    from kosnet.decode.zoom import image_mirror
+
+    mug = load_object("mug")
+    cam = CameraIntrinsics(310.0, 305.0, 171.3, 118.9, 320, 240)  # principal point off the centre
+    T = random_pose_in_view(np.random.default_rng(seed), (0.5, 0.9))
+    Tm, cam_m = _mirrored_pose(T), cam.mirrored()
+    flip = image_mirror(cam.width)
+    # Pixels: the flipped projection of each surface point is cv2's projection of its mirror image.
+    pts = mug.points(200)
+    uv = _project_cv2((pts @ T[:3, :3].T) + T[:3, 3], cam) @ flip[:, :2].T + flip[:, 2]
+    mirrored_pts = pts * [-1.0, 1.0, 1.0]
+    np.testing.assert_allclose(_project_cv2((mirrored_pts @ Tm[:3, :3].T) + Tm[:3, 3], cam_m), uv, atol=1e-9)
+    # KOS: the same centre, north point and radius through the flip, the angles as the docstring says.
+    a, b = kos_from_pose(T, cam, mug), kos_from_pose(Tm, cam_m, mug)
+    np.testing.assert_allclose(flip[:, :2] @ a.center_px + flip[:, 2], b.center_px, atol=1e-9)
+    np.testing.assert_allclose(flip[:, :2] @ a.north_px + flip[:, 2], b.north_px, atol=1e-9)
+    assert b.radius_px == pytest.approx(a.radius_px, rel=1e-12)
+    assert b.elevation == pytest.approx(a.elevation, abs=1e-12)
+    assert _circ(b.azimuth, math.pi - a.azimuth) < 1e-9
+    assert _circ(b.inplane_x, -a.inplane_x) < 1e-9
+
+
+def test_the_flipped_render_is_the_render_of_the_mirrored_pose():
+    """The renderer's depth (the shape; its light is not mirrored, so the shading is not compared)."""
+    from kosnet.render import Renderer, Scene, SceneObject
+    from tests.helpers import look_at_pose
+
+    mug = load_object("mug")
+    cam = CameraIntrinsics(150.0, 150.0, 70.2, 47.1, 128, 96)
+    T = look_at_pose(np.array([0.5, -0.7, 0.4]), 0.45, roll_rad=0.3)
+
+    def depth(pose, camera):
+        scene = Scene(objects=[SceneObject(mug, pose, color=mug.color)], background=(0.2, 0.3, 0.4))
+        return Renderer(camera).render(scene).depth.astype(np.float64)
+
+    flipped = depth(T, cam)[:, ::-1]
+    assert (flipped > 0).mean() > 0.05  # the mug fills part of the image
+    np.testing.assert_allclose(depth(_mirrored_pose(T), cam.mirrored()), flipped, atol=1e-5)
+    turned = T.copy()
+    turned[:3, :3] = T[:3, :3] @ cv2.Rodrigues(np.array([0.6, 0.0, 0.0]))[0]  # the mug tipped over
+    other = depth(_mirrored_pose(turned), cam.mirrored())
+    assert np.abs(other - flipped).max() > 0.02  # metres: another pose is another image
+
+
+def test_mirror_histograms_move_each_bin_to_the_mirrored_angle():
+    from kosnet.decode.zoom import mirror_histograms
+
+    for k_az, k_ip in [(0, 0), (5, 70), (35, 36), (36, 71), (71, 13)]:
+        det = _det([10, 20], 12.0, k_az)
+        ip = np.full(72, 0.01)
+        ip[k_ip] = 1.0
+        det = replace(det, inplane_x_hist=ip, elevation_hist=np.arange(36.0) + 1)
+        out = mirror_histograms(det)
+        centre = lambda k: math.radians(2.5 + 5 * k)  # noqa: E731 - the DESIGN bin centres
+        assert _circ(centre(int(np.argmax(out.azimuth_hist))), math.pi - centre(k_az)) < 1e-9
+        assert _circ(centre(int(np.argmax(out.inplane_x_hist))), -centre(k_ip)) < 1e-9
+        np.testing.assert_array_equal(out.elevation_hist, det.elevation_hist)
+        back = mirror_histograms(out)  # its own inverse
+        np.testing.assert_array_equal(back.azimuth_hist, det.azimuth_hist)
+        np.testing.assert_array_equal(back.inplane_x_hist, det.inplane_x_hist)
+    odd = replace(_det([10, 20], 12.0, 3), azimuth_hist=np.ones(71))
+    with pytest.raises(KosnetError) as err:
+        mirror_histograms(odd)
+    assert err.value.field == "azimuth_hist"
+
+
+def test_the_built_in_objects_are_mirror_symmetric_and_a_turned_mug_is_not():
+    import trimesh
+
+    from kosnet.objects import BUILTIN_OBJECTS, ObjectModel
+
+    assert all(load_object(name).mirror_symmetric_x for name in BUILTIN_OBJECTS)
+    mug = load_object("mug")
+    for angle in (math.pi / 2, 0.15):  # the handle along x, or 9 degrees off the y-z plane
+        mesh = mug.mesh.copy()
+        mesh.apply_transform(trimesh.transformations.rotation_matrix(angle, [0, 0, 1]))
+        assert not ObjectModel("turned", mesh).mirror_symmetric_x
+
+
+def test_parse_zoom_reads_mirror():
+    from kosnet.decode.zoom import parse_zoom
+
+    cfg = parse_zoom("1.4, 1.8,mirror")
+    assert cfg.zooms == (1.4, 1.8) and cfg.mirror and cfg.enabled
+    only = parse_zoom("mirror")
+    assert only.zooms == () and only.mirror and only.enabled
+    assert not parse_zoom("1.4").mirror
+    with pytest.raises(KosnetError) as err:
+        ZoomConfig(mirror="yes")
+    assert err.value.field == "zoom.mirror"
+
+
+def test_mirrored_looks_are_mapped_back_and_skipped_for_asymmetric_objects(mug_scene):
+    import trimesh
+
+    from kosnet.decode.predictor import Predictor
+
+    image, cam, T = mug_scene
+    predictor = Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.5,), mirror=True))
+    first = Predictor("kosnet-kp7-small", zoom=ZoomConfig()).predict(image, cam, objects=["mug"]).view
+    (looks,) = predictor.second_looks(image, cam, first.detections)
+    assert [(look.zoom, look.mirrored) for look in looks] == [(1.5, False), (1.0, True), (1.5, True)]
+    truth = kos_from_pose(T, cam, load_object("mug"))
+    for look in looks:
+        back = look.in_image
+        assert np.linalg.norm(back.center_px - truth.center_px) < 4.0
+        assert back.radius_px == pytest.approx(truth.radius_px, rel=0.15)
+    # The mirrored look at the first look's scale shows the crop of the flipped image: its detection
+    # sits at the crop's middle, and the mug's true azimuth is where its mapped-back histogram peaks.
+    mirrored = looks[1]
+    np.testing.assert_allclose(mirrored.crop, zoom_crop(
+        np.ascontiguousarray(image[:, ::-1]), cam.mirrored(),
+        np.array([cam.width - 1.0 - first.detections[0].center_px[0], first.detections[0].center_px[1]]),
+        cam.letterboxed(128, 128)[1], (128, 128))[0])
+    az = mirrored.in_image.azimuth_hist
+    assert _circ(math.radians(2.5 + 5 * int(np.argmax(az))), truth.azimuth) < math.radians(30)
+    (pooled,) = predictor.predict(image, cam, objects=["mug"]).view.detections
+    expected = pool_detections([first.detections[0], *(look.in_image for look in looks)], 1.0)
+    np.testing.assert_allclose(pooled.azimuth_hist, expected.azimuth_hist)
+    # An object that is not its own mirror image gets no mirrored looks.
+    mesh = predictor.object_model("mug").mesh.copy()
+    mesh.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [0, 0, 1]))
+    predictor.objects = [
+        replace(o, mesh=mesh) if o.name == "mug" else o for o in predictor.objects
+    ]
+    (looks,) = predictor.second_looks(image, cam, first.detections)
+    assert [look.mirrored for look in looks] == [False]

@@ -559,14 +559,16 @@ def test_error_oracle_scores_each_substitution(tmp_path, capsys):
 def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_floor(tmp_path, capsys):
     example = load_example("fit_decode")
     out = tmp_path / "fit.json"
-    argv = ["--weights", "kosnet-kp7-small", "--zooms", "off;1.4", "--floors", "1e-6,0.05", "--powers", "1,2",
-            "--out", str(out)]
+    argv = ["--weights", "kosnet-kp7-small", "--zooms", "off;1.4;1.4,mirror", "--floors", "1e-6,0.05",
+            "--powers", "1,2", "--out", str(out)]
     assert example.main(argv) == 0
     report = json.loads(out.read_text())
     fit = report["fit"]
     means = [sum(row["auc"].values()) / len(row["auc"]) for row in fit["zoom"]]
     best = fit["zoom"][int(np.argmax(means))]
     assert (report["zoom"] or {"zooms": []})["zooms"] == best["zooms"]
+    assert [row["mirror"] for row in fit["zoom"]] == [False, False, True]
+    assert (report["zoom"] or {"mirror": False})["mirror"] == best["mirror"]
     floors = {row["hist_floor"]: row["azimuth_nll"] for row in fit["floor"]}
     assert set(floors) == {1e-6, 0.05} and report["decode"]["hist_floor"] == min(floors, key=floors.get)
     assert 0.7 < report["decode"]["radius_scale"] < 1.4 and fit["radius_scale_instances"] >= 1
