@@ -5,8 +5,9 @@ decoder does the work it does on a trained network's output.
 
 The ``predict`` rows time the whole ``Predictor.predict`` of the shipped KP7 network on a rendered
 128x128 image of three mugs, with one look (the baseline) and with the second looks of
-:mod:`kosnet.decode.zoom` (the shipped ones, with their mirror images when the sidecar sets them, and
-the same without), in turn, so that drifting load hits all alike.
+:mod:`kosnet.decode.zoom` (the shipped ones, with their mirror images and the edge refinement of
+:mod:`kosnet.decode.refine` when the sidecar sets them, and the same without each), in turn, so that
+drifting load hits all alike.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ def _predict_rows(quick: bool) -> list[dict]:
     import numpy as np
 
     from kosnet.decode.predictor import Predictor
+    from kosnet.decode.refine import EdgeRefineConfig
     from kosnet.decode.zoom import ZoomConfig
     from kosnet.geometry import CameraIntrinsics
     from kosnet.geometry.kos import viewpoint_vector
@@ -89,17 +91,23 @@ def _predict_rows(quick: bool) -> list[dict]:
         objects.append(SceneObject(mug, T, color=mug.color))
     image = Renderer(cam).render(Scene(objects=objects, background=(0.4, 0.42, 0.45))).rgb
     predictors = {
-        "one look": Predictor("kosnet-kp7-small", zoom=ZoomConfig()),
-        "zoom 1.4,1.8": Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.4, 1.8))),
+        "one look": Predictor("kosnet-kp7-small", zoom=ZoomConfig(), edge_refine=EdgeRefineConfig()),
+        "zoom 1.4,1.8": Predictor(
+            "kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.4, 1.8)), edge_refine=EdgeRefineConfig()
+        ),
     }
     shipped = Predictor("kosnet-kp7-small")  # the sidecar's looks
     cfg = shipped.zoom_config
     if cfg.enabled and (cfg.zooms, cfg.mirror) != ((1.4, 1.8), False):
         label = ",".join([*(f"{z:g}" for z in cfg.zooms), *(["mirror"] if cfg.mirror else [])])
         predictors[f"zoom {label} (shipped)"] = shipped
+        if shipped.edge_refine.enabled:  # the same without the edge refinement, for its cost
+            predictors[f"zoom {label}, no edge refinement"] = Predictor(
+                "kosnet-kp7-small", edge_refine=EdgeRefineConfig()
+            )
         if cfg.mirror:  # the same looks without their mirror images, for the mirror's cost
-            predictors[f"zoom {label.removesuffix(',mirror')}"] = Predictor(
-                "kosnet-kp7-small", zoom=replace(cfg, mirror=False)
+            predictors[f"zoom {label.removesuffix(',mirror')}, no edge refinement"] = Predictor(
+                "kosnet-kp7-small", zoom=replace(cfg, mirror=False), edge_refine=EdgeRefineConfig()
             )
     times: dict[str, list[float]] = {k: [] for k in predictors}
     found: dict[str, int] = {}

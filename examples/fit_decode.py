@@ -1,8 +1,8 @@
-"""Fit a network's decode settings on validation data: looks, radius scale, floor, pooled sharpness.
+"""Fit a network's decode settings on validation data: looks, radius scale, floor, sharpness, edges.
 
     python examples/fit_decode.py runs/data_val --weights runs/kp7_p6/model.safetensors --out fit.json
 
-Three steps, each made of full evaluations (:func:`kosnet.decode.evaluation.evaluate`) of the
+Five steps, each made of full evaluations (:func:`kosnet.decode.evaluation.evaluate`) of the
 validation images, with the weights' own decode settings as the starting point:
 
 1. **Second looks.** Each candidate of ``--zooms`` (sets of magnifications separated by ``;``,
@@ -18,10 +18,14 @@ validation images, with the weights' own decode settings as the starting point:
    (``ZoomConfig.hist_power``: the pooled histograms raised to it and renormalised; 1 the plain
    linear pool, which is broader than its sharpest look) is scored by the same NLL with the settings
    of steps 1-3; the lowest is kept.
+5. **Edge refinement of the distance** (:mod:`kosnet.decode.refine`). Each ``--refine-weights`` value
+   (``EdgeRefineConfig.prior_weight``; ``off`` for none) is scored by the mean AUC with the settings
+   of steps 1-4; the best is kept. Steps 1-4 run without it. The detections and their edge scores are
+   computed once per image, so each weight costs only the choice of a scale.
 
-The JSON it writes (``--out``) holds the sidecar entries ``decode`` and ``zoom`` and, under ``fit``,
-every score it compared. Copy the two entries into the network's ``.json`` sidecar (its sha256 covers
-the ``.safetensors`` file only). Run it on validation data, never on the test set.
+The JSON it writes (``--out``) holds the sidecar entries ``decode``, ``zoom`` and ``edge_refine``
+and, under ``fit``, every score it compared. Copy the entries into the network's ``.json`` sidecar
+(its sha256 covers the ``.safetensors`` file only). Run it on validation data, never on the test set.
 
 With no DATA it renders a tiny validation set (two images), so that the script runs anywhere.
 """
@@ -51,6 +55,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-radius-px", type=float, default=40.0, help="ZoomConfig.max_radius_px")
     parser.add_argument("--floors", default="1e-6,0.001,0.003,0.01", help="candidate histogram floors")
     parser.add_argument("--powers", default="1,1.25,1.5,2,2.5,3", help="candidate ZoomConfig.hist_power")
+    parser.add_argument(
+        "--refine-weights",
+        default="off,0,0.05,0.1,0.2,0.5",
+        help="candidate EdgeRefineConfig.prior_weight values ('off': no edge refinement)",
+    )
     parser.add_argument("--max-images", type=int, default=None)
     parser.add_argument("--out", metavar="JSON", help="write the fitted entries and the scores here")
     args = parser.parse_args(argv)
@@ -88,6 +97,57 @@ def _zooms(text: str, max_radius_px: float) -> list[Any]:
     return out
 
 
+def _refine_weights(text: str) -> list[float | None]:
+    """``off,0,0.05`` -> [None, 0.0, 0.05] (None: no edge refinement)."""
+    from kosnet.errors import KosnetError, field_error
+
+    out: list[float | None] = []
+    for part in text.split(","):
+        part = part.strip().lower()
+        if part == "off":
+            out.append(None)
+            continue
+        try:
+            w = float(part)
+        except ValueError:
+            w = math.nan
+        if not math.isfinite(w) or w < 0:
+            raise field_error(KosnetError, "--refine-weights", "'off' or weights >= 0 like off,0,0.05", text)
+        out.append(w)
+    return out
+
+
+class _RefineCache:
+    """The predictor's detections and their edge scores, computed once per image; each ``weight`` (None:
+    no refinement) then only chooses a scale (:func:`kosnet.decode.refine.choose_scale`)."""
+
+    def __init__(self, predictor: Any) -> None:
+        self.predictor, self.objects, self.weights_name = predictor, predictor.objects, predictor.weights_name
+        self.weight: float | None = None
+        self._seen: dict[str, tuple[Any, list[Any]]] = {}
+
+    def predict(self, image: Any, camera: Any) -> Any:
+        import hashlib
+
+        from kosnet.decode.refine import EdgeRefineConfig, choose_scale, rescaled
+
+        key = hashlib.sha256(image.tobytes()).hexdigest() + repr(camera)
+        if key not in self._seen:
+            p = self.predictor
+            p.edge_refine = EdgeRefineConfig()
+            pred = p.predict(image, camera)
+            p.edge_refine = EdgeRefineConfig(enabled=True)
+            self._seen[key] = (pred, [p.refine(image, camera, d) for d in pred.view.detections])
+        pred, refinements = self._seen[key]
+        dets = []
+        for det, r in zip(pred.view.detections, refinements, strict=True):  # det: unrefined
+            if self.weight is not None and r.scores is not None:
+                s = choose_scale(r.scores, r.scales, self.weight, self.predictor.edge_refine.prior_sigma)
+                det = rescaled(det, self.predictor.object_model(det.object), camera, s)
+            dets.append(det)
+        return replace(pred, view=replace(pred.view, detections=tuple(dets)))
+
+
 def _zoom_label(z: Any) -> str:
     """``1.4,1.8``, ``1.4,1.8,mirror`` or ``off``: the ``--zoom`` text of a ZoomConfig."""
     return ",".join([*map(str, z.zooms), *(["mirror"] if z.mirror else [])]) or "off"
@@ -104,6 +164,7 @@ def _run(args: argparse.Namespace) -> int:
     from kosnet.data.bop import BopDataset
     from kosnet.decode.evaluation import evaluate
     from kosnet.decode.predictor import Predictor
+    from kosnet.decode.refine import EdgeRefineConfig
     from kosnet.errors import KosnetError, field_error
 
     floors = _positives(args.floors, "--floors", "1e-6,0.01")
@@ -111,7 +172,8 @@ def _run(args: argparse.Namespace) -> int:
     zooms = _zooms(args.zooms, args.max_radius_px)
     if args.max_images is not None and args.max_images < 1:
         raise field_error(KosnetError, "--max-images", "a positive count", args.max_images)
-    predictor = Predictor(args.weights)
+    refine_weights = _refine_weights(args.refine_weights)
+    predictor = Predictor(args.weights, edge_refine=EdgeRefineConfig())  # steps 1-4 without it
     if predictor.arch == "dope":
         raise field_error(KosnetError, "--weights", "a KOSNet network (DOPE has no histograms)", args.weights)
     data = args.data
@@ -167,9 +229,22 @@ def _run(args: argparse.Namespace) -> int:
     set_floor(floor)
     power_rows = nll_grid("hist_power", powers, set_power) if zoom.enabled else []
     zoom = replace(zoom, hist_power=lowest_nll(power_rows, zoom.hist_power))
+    predictor.zoom_config = zoom
+    refine_rows = []
+    cached = _RefineCache(predictor)
+    for w in refine_weights:
+        cached.weight = w
+        label = f"edge_refine {'off' if w is None else f'{w:g}'}"
+        bar = lambda it, label=label: tqdm(it, desc=label, unit="img", disable=None, leave=False)  # noqa: E731
+        scores = _score(evaluate(cached, dataset, max_images=args.max_images, progress=bar))
+        refine_rows.append((w, scores))
+        print(f"{label}: " + ", ".join(f"{n} {a:.3f}" for n, a in scores.items()))
+    mean_auc = lambda row: sum(row[1].values()) / max(len(row[1]), 1)  # noqa: E731
+    best_refine = max(refine_rows, key=mean_auc)[0] if refine_rows else None
     report = {
         "decode": {"hist_floor": floor, "radius_scale": round(scale, 5)},
         "zoom": {**asdict(zoom), "zooms": list(zoom.zooms)} if zoom.enabled else None,
+        "edge_refine": None if best_refine is None else {"enabled": True, "prior_weight": best_refine},
         "fit": {
             "weights": predictor.weights_name,
             "data": str(data),
@@ -188,9 +263,10 @@ def _run(args: argparse.Namespace) -> int:
                 {"hist_power": p, "azimuth_nll": c["nll"], "coverage_90": c["coverage_90"], "auc": s}
                 for p, c, s in power_rows
             ],
+            "edge_refine": [{"prior_weight": w, "auc": s} for w, s in refine_rows],
         },
     }
-    print(json.dumps({k: report[k] for k in ("decode", "zoom")}))
+    print(json.dumps({k: report[k] for k in ("decode", "zoom", "edge_refine")}))
     if args.out:
         out = Path(args.out)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -127,8 +127,9 @@ def _evaluate(images: int, weights: str, sha: str, data: str, zoom, max_images: 
     from kosnet.decode.evaluation import evaluate
     from kosnet.decode.kos import DecodeConfig
     from kosnet.decode.predictor import Predictor
+    from kosnet.decode.refine import EdgeRefineConfig
 
-    predictor = Predictor(weights, decode=DecodeConfig(), zoom=zoom)
+    predictor = Predictor(weights, decode=DecodeConfig(), zoom=zoom, edge_refine=EdgeRefineConfig())
     bar = lambda it: tqdm(it, desc=f"{images} images", unit="img", disable=None, leave=False)  # noqa: E731
     result = evaluate(predictor, BopDataset(data), max_images=max_images, progress=bar)
     auc, recall, metric = {}, {}, {}

@@ -95,6 +95,35 @@ def add_zoom_argument(p: Any) -> None:
     )
 
 
+def add_refine_argument(p: Any) -> None:
+    """``--edge-refine``: the distance refinement of :mod:`kosnet.decode.refine` (default: the sidecar's)."""
+    p.add_argument(
+        "--edge-refine",
+        default="auto",
+        metavar="auto|off|W",
+        help="refine each distance by fitting the rendered silhouette to the image's edges, keeping the "
+        "network's distance with prior weight W (auto: the weights' sidecar setting; off: none; "
+        "docs/decoding.md)",
+    )
+
+
+def refine_from_args(args: Any) -> Any:
+    """``--edge-refine`` as an :class:`~kosnet.decode.refine.EdgeRefineConfig`, or None for the sidecar's."""
+    from kosnet.decode.refine import EdgeRefineConfig
+    from kosnet.errors import KosnetError, field_error
+
+    text = str(getattr(args, "edge_refine", "auto")).strip().lower()
+    if text == "auto":
+        return None
+    if text == "off":
+        return EdgeRefineConfig()
+    try:
+        weight = float(text)
+        return EdgeRefineConfig(enabled=True, prior_weight=weight)
+    except (ValueError, KosnetError):
+        raise field_error(KosnetError, "--edge-refine", "auto, off or a prior weight >= 0", text) from None
+
+
 def zoom_from_args(args: Any) -> Any:
     """``--zoom`` as a :class:`~kosnet.decode.zoom.ZoomConfig`, or None for the sidecar's setting."""
     from kosnet.decode.zoom import parse_zoom

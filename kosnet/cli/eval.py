@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from kosnet.cli._common import add_zoom_argument, print_json, progress, zoom_from_args
+from kosnet.cli._common import (
+    add_refine_argument,
+    add_zoom_argument,
+    print_json,
+    progress,
+    refine_from_args,
+    zoom_from_args,
+)
 
 __all__ = ["add_arguments", "run"]
 
@@ -17,6 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", default="kosnet-small", help="shipped name or .safetensors path")
     p.add_argument("--precision", choices=("bf16", "fp32"), default="fp32")
     add_zoom_argument(p)
+    add_refine_argument(p)
     p.add_argument("--max-images", type=int, default=None, help="evaluate at most this many images")
     p.add_argument(
         "--min-visib", type=float, default=0.1, help="skip instances less visible than this (BOP: 0.1)"
@@ -40,7 +48,9 @@ def run(args: argparse.Namespace) -> int:
             f"--min-visib: expected a fraction in [0, 1], found {args.min_visib}", field="min_visib"
         )
     dataset = BopDataset(args.data, args.split)
-    predictor = Predictor(args.weights, precision=args.precision, zoom=zoom_from_args(args))
+    predictor = Predictor(
+        args.weights, precision=args.precision, zoom=zoom_from_args(args), edge_refine=refine_from_args(args)
+    )
     saved = []
 
     def on_image(rec, pred):  # noqa: ANN001, ANN202 - a few histogram pictures for the report

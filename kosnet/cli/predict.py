@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from kosnet.cli._common import add_zoom_argument, print_json, read_rgb, zoom_from_args
+from kosnet.cli._common import (
+    add_refine_argument,
+    add_zoom_argument,
+    print_json,
+    read_rgb,
+    refine_from_args,
+    zoom_from_args,
+)
 
 __all__ = ["add_arguments", "run"]
 
@@ -23,6 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--precision", choices=("bf16", "fp32"), default="fp32")
     add_zoom_argument(p)
+    add_refine_argument(p)
     p.add_argument(
         "--fd-covariance",
         action="store_true",
@@ -44,7 +52,9 @@ def run(args: argparse.Namespace) -> int:
 
     camera = read_camera_file(args.camera)
     image = read_rgb(args.image)
-    predictor = Predictor(args.weights, precision=args.precision, zoom=zoom_from_args(args))
+    predictor = Predictor(
+        args.weights, precision=args.precision, zoom=zoom_from_args(args), edge_refine=refine_from_args(args)
+    )
     predictor.object_model(args.object)
     pred = predictor.predict(image, camera, objects=[args.object])
     view = pred.view

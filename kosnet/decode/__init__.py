@@ -8,6 +8,7 @@ from kosnet.decode.kos import (
     map_pose,
     to_original_camera,
 )
+from kosnet.decode.refine import EdgeRefineConfig, refine_distance
 from kosnet.decode.zoom import ZoomConfig, pool_detections
 
 __all__ = [
@@ -19,4 +20,6 @@ __all__ = [
     "to_original_camera",
     "ZoomConfig",
     "pool_detections",
+    "EdgeRefineConfig",
+    "refine_distance",
 ]

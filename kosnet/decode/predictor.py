@@ -17,6 +17,7 @@ import numpy as np
 
 from kosnet.decode.dope import DopeDetection, decode_dope
 from kosnet.decode.kos import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
+from kosnet.decode.refine import EdgeRefineConfig, EdgeRefinement, refine_distance
 from kosnet.decode.zoom import (
     ZoomConfig,
     crop_to_original,
@@ -200,23 +201,28 @@ def _sidecar_decode_config(meta: dict, stride: int, path: Path) -> DecodeConfig:
         raise WeightsError(f"{exc} ({path})", field=exc.field) from None
 
 
-def _sidecar_zoom_config(meta: dict, path: Path) -> ZoomConfig:
-    """The sidecar's ``zoom`` entry as a :class:`ZoomConfig` (off when there is none).
+def _sidecar_settings(meta: dict, entry: str, cls: type, path: Path) -> Any:
+    """The sidecar's ``entry`` (an object of ``cls``'s fields) as a ``cls``; its defaults when absent.
 
     Raises:
-        WeightsError: naming ``zoom.<key>`` for an unknown setting or a bad value.
+        WeightsError: naming ``<entry>.<key>`` for an unknown setting or a bad value.
     """
-    settings = meta.get("zoom") or {}
+    settings = meta.get(entry) or {}
     if not isinstance(settings, dict):
-        raise field_error(WeightsError, "zoom", "an object of ZoomConfig settings", settings)
-    names = sorted(f.name for f in fields(ZoomConfig))
+        raise field_error(WeightsError, entry, f"an object of {cls.__name__} settings", settings)
+    names = sorted(f.name for f in fields(cls))
     for key in settings:
         if key not in names:
-            raise field_error(WeightsError, f"zoom.{key}", f"one of {names} ({path})", key)
+            raise field_error(WeightsError, f"{entry}.{key}", f"one of {names} ({path})", key)
     try:
-        return ZoomConfig(**settings)
+        return cls(**settings)
     except KosnetError as exc:
         raise WeightsError(f"{exc} ({path})", field=exc.field) from None
+
+
+def _sidecar_zoom_config(meta: dict, path: Path) -> ZoomConfig:
+    """The sidecar's ``zoom`` entry as a :class:`ZoomConfig` (off when there is none)."""
+    return _sidecar_settings(meta, "zoom", ZoomConfig, path)
 
 
 class Predictor:
@@ -235,6 +241,9 @@ class Predictor:
             ``hist_floor`` that calibrates its histograms; docs/results.md).
         zoom: second looks at each KOSNet detection through magnified crops
             (:mod:`kosnet.decode.zoom`). None: the sidecar's ``zoom`` entry, else none.
+        edge_refine: refine each KOSNet detection's distance by fitting its rendered silhouette to the
+            image's edges (:mod:`kosnet.decode.refine`; needs the renderer). None: the sidecar's
+            ``edge_refine`` entry, else off.
     """
 
     def __init__(
@@ -244,6 +253,7 @@ class Predictor:
         precision: str = "fp32",
         decode: DecodeConfig | None = None,
         zoom: ZoomConfig | None = None,
+        edge_refine: EdgeRefineConfig | None = None,
     ) -> None:
         import torch
 
@@ -267,6 +277,12 @@ class Predictor:
             self.meta, int(getattr(self.model, "stride", 8)), self.path
         )
         self.zoom_config = zoom if zoom is not None else _sidecar_zoom_config(self.meta, self.path)
+        self.edge_refine = (
+            edge_refine
+            if edge_refine is not None
+            else _sidecar_settings(self.meta, "edge_refine", EdgeRefineConfig, self.path)
+        )
+        self._renderers: dict[tuple, Any] = {}
         self._torch = torch
 
     def object_model(self, name: str) -> ObjectModel:
@@ -334,6 +350,8 @@ class Predictor:
             detections = [d for d in detections if d.object in set(objects)]
         if self.zoom_config.enabled and self.arch != "dope":
             detections = self._second_looks(image, camera, detections)
+        if self.edge_refine.enabled and self.arch != "dope":
+            detections = [self.refine(image, camera, d).detection for d in detections]
         view = View(
             camera=camera,
             world_from_camera=np.eye(4)
@@ -342,6 +360,28 @@ class Predictor:
             detections=tuple(detections),
         )
         return Prediction(view, maps, boxed_cam, scale, pad)
+
+    def refine(self, image: np.ndarray, camera: CameraIntrinsics, det: Detection) -> EdgeRefinement:
+        """One detection's edge refinement (``edge_refine``, :func:`kosnet.decode.refine.refine_distance`);
+        a detection without a pose comes back unchanged (scale 1, no scores)."""
+        if det.cam_from_object is None:
+            return EdgeRefinement(det, 1.0, self.edge_refine.scales, None)
+        return refine_distance(
+            image, camera, det, self.object_model(det.object), self.edge_refine, self._render_depth
+        )
+
+    def _render_depth(
+        self, obj: ObjectModel, cam_from_obj: np.ndarray, camera: CameraIntrinsics
+    ) -> np.ndarray:
+        from kosnet.render import Renderer, Scene, SceneObject
+
+        key = (camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
+        renderer = self._renderers.pop(key, None) or Renderer(camera)
+        self._renderers[key] = renderer  # the most recent last
+        while len(self._renderers) > 4:
+            self._renderers.pop(next(iter(self._renderers))).release()
+        scene = Scene(objects=[SceneObject(obj, cam_from_obj, color=obj.color)], background=(0.0, 0.0, 0.0))
+        return renderer.render(scene, ssaa=1).depth
 
     def second_looks(
         self, image: np.ndarray, camera: CameraIntrinsics, detections: Sequence[Detection]

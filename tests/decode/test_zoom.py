@@ -216,8 +216,12 @@ def test_second_looks_are_the_crops_and_picks_that_are_pooled(mug_scene):
     from kosnet.decode.predictor import Predictor
 
     image, cam, T = mug_scene
-    predictor = Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.5, 1.8)))
-    first = Predictor("kosnet-kp7-small", zoom=ZoomConfig()).predict(image, cam, objects=["mug"]).view
+    from kosnet.decode.refine import EdgeRefineConfig
+
+    off = EdgeRefineConfig()  # the pooled detection itself, before any refinement of its distance
+    predictor = Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.5, 1.8)), edge_refine=off)
+    one_look = Predictor("kosnet-kp7-small", zoom=ZoomConfig(), edge_refine=off)
+    first = one_look.predict(image, cam, objects=["mug"]).view
     (looks,) = predictor.second_looks(image, cam, first.detections)
     assert [look.zoom for look in looks] == [1.5, 1.8]
     truth = kos_from_pose(T, cam, load_object("mug"))

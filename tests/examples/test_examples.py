@@ -560,7 +560,7 @@ def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_flo
     example = load_example("fit_decode")
     out = tmp_path / "fit.json"
     argv = ["--weights", "kosnet-kp7-small", "--zooms", "off;1.4;1.4,mirror", "--floors", "1e-6,0.05",
-            "--powers", "1,2", "--out", str(out)]
+            "--powers", "1,2", "--refine-weights", "off,0,0.05", "--out", str(out)]
     assert example.main(argv) == 0
     report = json.loads(out.read_text())
     fit = report["fit"]
@@ -577,12 +577,19 @@ def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_flo
         assert powers == {}
     else:
         assert set(powers) == {1.0, 2.0} and report["zoom"]["hist_power"] == min(powers, key=powers.get)
+    rows = fit["edge_refine"]
+    assert [row["prior_weight"] for row in rows] == [None, 0.0, 0.05]
+    best_refine = max(rows, key=lambda row: sum(row["auc"].values()) / len(row["auc"]))["prior_weight"]
+    expected = None if best_refine is None else {"enabled": True, "prior_weight": best_refine}
+    assert report["edge_refine"] == expected
     assert "radius_scale" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(
     "argv",
     [
+        ["--refine-weights", "-1"],
+        ["--refine-weights", "x"],
         ["--floors", "-1"],
         ["--floors", "x"],
         ["--powers", "0"],
