@@ -6,6 +6,7 @@ they all letterbox, normalise and decode the same way as training did.
 
 from __future__ import annotations
 
+import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
@@ -26,11 +27,13 @@ from kosnet.decode.zoom import (
     mirror_histograms,
     pool_detections,
 )
-from kosnet.errors import DataError, KosnetError, WeightsError, field_error
+from kosnet.errors import DataError, KosnetError, RenderError, WeightsError, field_error
 from kosnet.geometry import CameraIntrinsics, gaussian_histogram, kos_from_pose
 from kosnet.geometry.bins import circular_bins, elevation_bins
 from kosnet.objects import ObjectModel, load_object
 from kosnet.schema import Detection, View
+
+_log = logging.getLogger(__name__)
 
 __all__ = [
     "SHIPPED_WEIGHTS",
@@ -366,9 +369,15 @@ class Predictor:
         a detection without a pose comes back unchanged (scale 1, no scores)."""
         if det.cam_from_object is None:
             return EdgeRefinement(det, 1.0, self.edge_refine.scales, None)
-        return refine_distance(
-            image, camera, det, self.object_model(det.object), self.edge_refine, self._render_depth
-        )
+        try:
+            return refine_distance(
+                image, camera, det, self.object_model(det.object), self.edge_refine, self._render_depth
+            )
+        except RenderError as err:
+            # No renderer here (no EGL, say): keep the network's distances, once said, from now on.
+            _log.warning("edge refinement turned off: the renderer is unavailable (%s)", err)
+            self.edge_refine = replace(self.edge_refine, enabled=False)
+            return EdgeRefinement(det, 1.0, self.edge_refine.scales, None)
 
     def _render_depth(
         self, obj: ObjectModel, cam_from_obj: np.ndarray, camera: CameraIntrinsics

@@ -165,3 +165,24 @@ def test_the_predictor_refines_the_shipped_networks_distance(tmp_path):
         Predictor(with_sidecar_entry(resolve_weights("kosnet-kp7-small"), tmp_path / "b", "edge_refine",
                                      {"weight": 1.0}))
     assert err.value.field == "edge_refine.weight"
+
+
+def test_without_a_renderer_the_predictor_keeps_the_networks_distance(caplog):
+    from kosnet.decode.predictor import Predictor
+    from kosnet.errors import RenderError
+
+    mug, cam, T, image, _ = _mug_case(0.0, background=(0.35, 0.4, 0.45))
+    looks = Predictor("kosnet-kp7-small").zoom_config
+    plain = Predictor("kosnet-kp7-small", zoom=looks, edge_refine=EdgeRefineConfig())
+    (expected,) = plain.predict(image, cam, objects=["mug"]).view.detections
+    predictor = Predictor("kosnet-kp7-small", zoom=looks, edge_refine=EdgeRefineConfig(enabled=True))
+
+    def no_egl(*_):
+        raise RenderError("EGL: no display (a test's stand-in)", field="renderer")
+
+    predictor._render_depth = no_egl
+    with caplog.at_level("WARNING", logger="kosnet.decode.predictor"):
+        (det,) = predictor.predict(image, cam, objects=["mug"]).view.detections
+    np.testing.assert_allclose(det.cam_from_object, expected.cam_from_object)
+    assert not predictor.edge_refine.enabled
+    assert sum("edge refinement turned off" in r.message for r in caplog.records) == 1
