@@ -677,3 +677,33 @@ def test_learning_curve_reports_bad_arguments_in_one_line(argv, capsys, tiny_dat
     assert load_example("learning_curve").main([str(tiny_dataset), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("learning_curve: error:") and "\n" not in err
+
+
+# ---- examples/edge_refine.py -------------------------------------------------------------------------
+
+
+def test_edge_refine_draws_the_outlines_and_the_score_it_maximised(tmp_path, capsys):
+    example = load_example("edge_refine")
+    out = tmp_path / "edges.png"
+    assert example.main(["--weights", "kosnet-kp7-small", "--rows", "2", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    import cv2
+
+    picture = cv2.imread(str(out))
+    assert picture is not None and picture.shape[0] > 200
+    rows = [line for line in printed.splitlines() if ": network " in line]
+    assert 1 <= len(rows) <= 2
+    for line in rows:  # the printed scale is the one the distances say: network / refined
+        found = re.findall(r"network (\d+) mm, refined (\d+) mm \(scale ([\d.]+)\)", line)
+        d0, d1, s = (float(v) for v in found[0])
+        assert d0 / s == pytest.approx(d1, abs=1.5)  # both printed to the millimetre
+
+
+def test_edge_refine_refuses_bad_arguments(capsys, dope_weights):
+    example = load_example("edge_refine")
+    for argv in (["--rows", "0"], ["--weights", str(dope_weights)], ["--index", "99"]):
+        with pytest.raises(SystemExit) as err:
+            example.main(argv)
+        assert err.value.code == 2
+    assert example.main(["--prior-weight", "-1"]) == 2
+    assert "edge_refine.prior_weight" in capsys.readouterr().err
