@@ -129,15 +129,14 @@ class _RefineCache:
     def predict(self, image: Any, camera: Any) -> Any:
         import hashlib
 
-        from kosnet.decode.refine import EdgeRefineConfig, choose_scale, rescaled
+        from kosnet.decode.refine import choose_scale, image_gradients, rescaled
 
         key = hashlib.sha256(image.tobytes()).hexdigest() + repr(camera)
         if key not in self._seen:
-            p = self.predictor
-            p.edge_refine = EdgeRefineConfig()
+            p = self.predictor  # its edge_refine is off, so predict leaves the distances alone
             pred = p.predict(image, camera)
-            p.edge_refine = EdgeRefineConfig(enabled=True)
-            self._seen[key] = (pred, [p.refine(image, camera, d) for d in pred.view.detections])
+            gradients = image_gradients(image, p.edge_refine.blur_sigma_px)
+            self._seen[key] = (pred, [p.refine(image, camera, d, gradients) for d in pred.view.detections])
         pred, refinements = self._seen[key]
         dets = []
         for det, r in zip(pred.view.detections, refinements, strict=True):  # det: unrefined

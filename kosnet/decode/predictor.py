@@ -18,7 +18,7 @@ import numpy as np
 
 from kosnet.decode.dope import DopeDetection, decode_dope
 from kosnet.decode.kos import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
-from kosnet.decode.refine import EdgeRefineConfig, EdgeRefinement, refine_distance
+from kosnet.decode.refine import EdgeRefineConfig, EdgeRefinement, image_gradients, refine_distance
 from kosnet.decode.zoom import (
     ZoomConfig,
     crop_to_original,
@@ -223,11 +223,6 @@ def _sidecar_settings(meta: dict, entry: str, cls: type, path: Path) -> Any:
         raise WeightsError(f"{exc} ({path})", field=exc.field) from None
 
 
-def _sidecar_zoom_config(meta: dict, path: Path) -> ZoomConfig:
-    """The sidecar's ``zoom`` entry as a :class:`ZoomConfig` (off when there is none)."""
-    return _sidecar_settings(meta, "zoom", ZoomConfig, path)
-
-
 class Predictor:
     """A loaded network ready to run on images.
 
@@ -279,7 +274,9 @@ class Predictor:
         self.decode_config = decode or _sidecar_decode_config(
             self.meta, int(getattr(self.model, "stride", 8)), self.path
         )
-        self.zoom_config = zoom if zoom is not None else _sidecar_zoom_config(self.meta, self.path)
+        self.zoom_config = (
+            zoom if zoom is not None else _sidecar_settings(self.meta, "zoom", ZoomConfig, self.path)
+        )
         self.edge_refine = (
             edge_refine
             if edge_refine is not None
@@ -354,7 +351,8 @@ class Predictor:
         if self.zoom_config.enabled and self.arch != "dope":
             detections = self._second_looks(image, camera, detections)
         if self.edge_refine.enabled and self.arch != "dope":
-            detections = [self.refine(image, camera, d).detection for d in detections]
+            gradients = image_gradients(image, self.edge_refine.blur_sigma_px)
+            detections = [self.refine(image, camera, d, gradients).detection for d in detections]
         view = View(
             camera=camera,
             world_from_camera=np.eye(4)
@@ -364,14 +362,27 @@ class Predictor:
         )
         return Prediction(view, maps, boxed_cam, scale, pad)
 
-    def refine(self, image: np.ndarray, camera: CameraIntrinsics, det: Detection) -> EdgeRefinement:
+    def refine(
+        self,
+        image: np.ndarray,
+        camera: CameraIntrinsics,
+        det: Detection,
+        gradients: tuple[np.ndarray, np.ndarray] | None = None,
+    ) -> EdgeRefinement:
         """One detection's edge refinement (``edge_refine``, :func:`kosnet.decode.refine.refine_distance`);
-        a detection without a pose comes back unchanged (scale 1, no scores)."""
+        a detection without a pose comes back unchanged (scale 1, no scores). ``gradients``
+        (:func:`kosnet.decode.refine.image_gradients` of the image) are shared by its detections."""
         if det.cam_from_object is None:
             return EdgeRefinement(det, 1.0, self.edge_refine.scales, None)
         try:
             return refine_distance(
-                image, camera, det, self.object_model(det.object), self.edge_refine, self._render_depth
+                image,
+                camera,
+                det,
+                self.object_model(det.object),
+                self.edge_refine,
+                self._render_depth,
+                gradients,
             )
         except RenderError as err:
             # No renderer here (no EGL, say): keep the network's distances, once said, from now on.
@@ -416,23 +427,23 @@ class Predictor:
 
         cfg, size = self.zoom_config, self.input_size
         scale = camera.letterboxed(*size)[1]
-        jobs: list[tuple[int, float, np.ndarray, CameraIntrinsics, np.ndarray, bool]] = []
-        for i, det in enumerate(detections):
-            for z in look_scales(det.radius_px * scale, cfg):
-                crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, size)
-                jobs.append((i, z, crop, crop_camera, A, False))
         if cfg.mirror:
             flip = image_mirror(camera.width)
             flipped, flipped_camera = np.ascontiguousarray(image[:, ::-1]), camera.mirrored()
-            for i, det in enumerate(detections):
-                if not self.object_model(det.object).mirror_symmetric_x:
-                    continue
-                center = flip[:, :2] @ det.center_px + flip[:, 2]
-                for z in (1.0, *look_scales(det.radius_px * scale, cfg)):
-                    crop, crop_camera, A = zoom_crop(flipped, flipped_camera, center, scale * z, size)
-                    # crop_from_image = crop_from_flipped o flipped_from_image
-                    A = np.column_stack([A[:, :2] @ flip[:, :2], A[:, :2] @ flip[:, 2] + A[:, 2]])
-                    jobs.append((i, z, crop, crop_camera, A, True))
+        jobs: list[tuple[int, float, np.ndarray, CameraIntrinsics, np.ndarray, bool]] = []
+        for i, det in enumerate(detections):
+            zooms = look_scales(det.radius_px * scale, cfg)
+            for z in zooms:
+                crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, size)
+                jobs.append((i, z, crop, crop_camera, A, False))
+            if not (cfg.mirror and self.object_model(det.object).mirror_symmetric_x):
+                continue
+            center = flip[:, :2] @ det.center_px + flip[:, 2]
+            for z in (1.0, *zooms):
+                crop, crop_camera, A = zoom_crop(flipped, flipped_camera, center, scale * z, size)
+                # crop_from_image = crop_from_flipped o flipped_from_image
+                A = np.column_stack([A[:, :2] @ flip[:, :2], A[:, :2] @ flip[:, 2] + A[:, 2]])
+                jobs.append((i, z, crop, crop_camera, A, True))
         looks: list[list[Look]] = [[] for _ in detections]
         if not jobs:
             return looks

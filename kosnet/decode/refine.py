@@ -28,6 +28,7 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from scipy.ndimage import map_coordinates
 
 from kosnet.errors import KosnetError, field_error
 from kosnet.geometry.camera import CameraIntrinsics
@@ -40,6 +41,7 @@ __all__ = [
     "EdgeRefinement",
     "silhouette_outline",
     "edge_scores",
+    "image_gradients",
     "refine_distance",
     "choose_scale",
     "rescaled",
@@ -149,15 +151,17 @@ def silhouette_outline(
     return (edge + 0.5) / supersample - 0.5, normal
 
 
-def _bilinear(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    h, w = img.shape[:2]
-    x = np.clip(pts[:, 0], 0.0, w - 1.001)
-    y = np.clip(pts[:, 1], 0.0, h - 1.001)
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    top = img[y0, x0] * (1 - fx) + img[y0, x0 + 1] * fx
-    bottom = img[y0 + 1, x0] * (1 - fx) + img[y0 + 1, x0 + 1] * fx
-    return top * (1 - fy) + bottom * fy
+def image_gradients(image: np.ndarray, blur_sigma_px: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+    """(gx, gy): the x and y derivatives (Sobel, per pixel) of the image blurred by ``blur_sigma_px``
+    (0: not blurred), each (C, H, W) with C its channels. One image's detections share them."""
+    img = np.asarray(image, dtype=np.float64)
+    if img.ndim == 2:
+        img = img[..., None]
+    if blur_sigma_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px).reshape(img.shape)
+    gx = cv2.Sobel(img, cv2.CV_64F, 1, 0, ksize=3).reshape(img.shape) / 8.0
+    gy = cv2.Sobel(img, cv2.CV_64F, 0, 1, ksize=3).reshape(img.shape) / 8.0
+    return np.moveaxis(gx, -1, 0), np.moveaxis(gy, -1, 0)
 
 
 def edge_scores(
@@ -167,6 +171,8 @@ def edge_scores(
     normals: np.ndarray,
     scales: np.ndarray,
     blur_sigma_px: float = 0.7,
+    *,
+    gradients: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """The mean absolute colour gradient along ``normals`` at ``center + s (points - center)``, per scale.
 
@@ -176,21 +182,22 @@ def edge_scores(
         points, normals: (N, 2) outline and unit normals (:func:`silhouette_outline`).
         scales: (S,) scale factors.
         blur_sigma_px: Gaussian blur before the gradient (0: none).
+        gradients: :func:`image_gradients` of ``image`` when already computed (then ``image`` and
+            ``blur_sigma_px`` are not used).
     """
-    img = np.asarray(image, dtype=np.float64)
-    if img.ndim == 2:
-        img = img[..., None]
-    if blur_sigma_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_sigma_px).reshape(img.shape)
-    gx = cv2.Sobel(img, cv2.CV_64F, 1, 0, ksize=3).reshape(img.shape) / 8.0
-    gy = cv2.Sobel(img, cv2.CV_64F, 0, 1, ksize=3).reshape(img.shape) / 8.0
-    c = np.asarray(center_px, dtype=np.float64).reshape(1, 2)
-    out = np.empty(len(scales))
-    for k, s in enumerate(np.asarray(scales, dtype=np.float64)):
-        q = c + s * (points - c)
-        across = _bilinear(gx, q) * normals[:, :1] + _bilinear(gy, q) * normals[:, 1:2]
-        out[k] = float(np.abs(across).sum(axis=1).mean())
-    return out
+    gx, gy = gradients if gradients is not None else image_gradients(image, blur_sigma_px)
+    c = np.asarray(center_px, dtype=np.float64).reshape(1, 1, 2)
+    s = np.asarray(scales, dtype=np.float64).reshape(-1, 1, 1)
+    q = (c + s * (np.asarray(points, dtype=np.float64)[None] - c)).reshape(-1, 2)  # (S N, 2)
+    rows_cols = np.stack([q[:, 1], q[:, 0]])
+    across = sum(
+        np.abs(
+            map_coordinates(gx[ch], rows_cols, order=1, mode="nearest") * np.tile(normals[:, 0], len(s))
+            + map_coordinates(gy[ch], rows_cols, order=1, mode="nearest") * np.tile(normals[:, 1], len(s))
+        )
+        for ch in range(gx.shape[0])
+    )
+    return across.reshape(len(s), -1).mean(axis=1)
 
 
 def refine_distance(
@@ -200,8 +207,12 @@ def refine_distance(
     obj: ObjectModel,
     config: EdgeRefineConfig,
     render_depth: Callable[[ObjectModel, np.ndarray, CameraIntrinsics], np.ndarray],
+    gradients: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> EdgeRefinement:
     """Refine one detection's distance along its ray (module docstring).
+
+    ``gradients`` (:func:`image_gradients` of ``image`` with ``config.blur_sigma_px``) saves
+    recomputing them for each detection of one image.
 
     Raises:
         KosnetError: a detection without a pose (``cam_from_object``).
@@ -224,7 +235,15 @@ def refine_distance(
     )
     if inside.mean() < config.min_inside:
         return EdgeRefinement(det, 1.0, scales, None)
-    scores = edge_scores(image, det.center_px, points[inside], normals[inside], scales, config.blur_sigma_px)
+    scores = edge_scores(
+        image,
+        det.center_px,
+        points[inside],
+        normals[inside],
+        scales,
+        config.blur_sigma_px,
+        gradients=gradients,
+    )
     s = choose_scale(scores, scales, config.prior_weight, config.prior_sigma)
     refined = rescaled(det, obj, camera, s)
     if refined is det:
