@@ -8,6 +8,14 @@ from the ground truth. The AUCs (ADD for the mug, ADI for symmetric objects) say
 depth, translation or rotation would take the network; ``detected only`` leaves the misses out, and
 the recall caps them all. Run it on validation data, not on the test set.
 
+It also says where the AUC goes. The area under the accuracy curve up to 10 cm is one minus the
+mean of min(error, 10 cm) / 10 cm over the n instances, a miss counting in full (the toolbox's step
+integration, which takes each step at the accuracy after it, gives up to 1/n more), so each
+instance's share of ``1 - AUC`` is min(error, 10 cm) / 10 cm / n. The shares are summed by cause:
+``missed``; ``axis off > 30 deg`` (the object's z axis: a north point taken at the wrong end, a view
+from below taken for one from above); ``azimuth off > 30 deg`` (the rest, whose azimuth alone is that
+far off; objects without continuous symmetry); then the others, ``within 2 cm`` and ``over 2 cm``.
+
 With no DATA it renders a tiny test set (two images), so that the script runs anywhere.
 """
 
@@ -22,6 +30,8 @@ from pathlib import Path
 import numpy as np
 
 VARIANTS = ("as decoded", "true distance", "true translation", "true rotation")
+CAUSES = ("missed", "axis off > 30 deg", "azimuth off > 30 deg", "within 2 cm", "over 2 cm")
+GROSS_DEG = 30.0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -58,6 +68,17 @@ def _variants(T: np.ndarray, G: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
+def _cause(err: float, axis_deg: float, azimuth_deg: float) -> str:
+    """Which of :data:`CAUSES` a matched (or missed: ``err`` inf) instance's share goes to."""
+    if not math.isfinite(err):
+        return "missed"
+    if axis_deg > GROSS_DEG:
+        return "axis off > 30 deg"
+    if azimuth_deg > GROSS_DEG:  # NaN (continuous symmetry) compares False
+        return "azimuth off > 30 deg"
+    return "within 2 cm" if err <= 0.02 else "over 2 cm"
+
+
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
@@ -77,6 +98,7 @@ def _run(args: argparse.Namespace) -> int:
     dataset = BopDataset(data)
     n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
     errors = {o.name: {v: [] for v in VARIANTS} for o in predictor.objects}
+    causes: dict[str, list[str]] = {o.name: [] for o in predictor.objects}
     points = {o.name: o.points(1000) for o in predictor.objects}
     for i in tqdm(range(n), desc="images", unit="img", disable=None):
         rec = dataset[i]
@@ -99,6 +121,17 @@ def _run(args: argparse.Namespace) -> int:
                                 if det is not None else ((v, None) for v in VARIANTS)):
                     err = math.inf if T is None else metric(T, inst.cam_from_obj, points[obj.name])
                     errors[obj.name][name].append(err)
+                if det is None:
+                    causes[obj.name].append("missed")
+                    continue
+                R, G = np.asarray(det.cam_from_object)[:3, :3], inst.cam_from_obj[:3, :3]
+                axis = math.degrees(math.acos(float(np.clip(R[:, 2] @ G[:, 2], -1.0, 1.0))))
+                azimuth = math.nan
+                if not obj.symmetry.is_continuous_z:
+                    a_est = kos_from_pose(det.cam_from_object, rec.camera, obj).azimuth
+                    d = (a_est - kos_from_pose(inst.cam_from_obj, rec.camera, obj).azimuth + math.pi)
+                    azimuth = math.degrees(abs(d % (2 * math.pi) - math.pi))
+                causes[obj.name].append(_cause(errors[obj.name]["as decoded"][-1], axis, azimuth))
     report: dict[str, dict] = {}
     for obj in predictor.objects:
         e = errors[obj.name]
@@ -110,9 +143,17 @@ def _run(args: argparse.Namespace) -> int:
         row["recall"] = len(found) / len(e["as decoded"])
         row["n"] = len(e["as decoded"])
         row["metric"] = "ADI" if obj.symmetry.is_symmetric else "ADD"
+        shares = {c: 0.0 for c in CAUSES}
+        counts = {c: 0 for c in CAUSES}
+        for err, cause in zip(e["as decoded"], causes[obj.name], strict=True):
+            shares[cause] += min(err, 0.1) / 0.1 / len(e["as decoded"])
+            counts[cause] += 1
+        row["loss"] = {c: {"share": shares[c], "instances": counts[c]} for c in CAUSES}
         report[obj.name] = row
         cells = "  ".join(f"{v} {row[v]:.3f}" for v in (*VARIANTS, "detected only"))
         print(f"{obj.name:<6} {row['metric']} AUC: {cells}  recall {row['recall']:.3f}  n {row['n']}")
+        lost = "  ".join(f"{c} {shares[c]:.3f} ({counts[c]})" for c in CAUSES)
+        print(f"{'':<6} 1 - AUC by cause (share, instances): {lost}")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -42,6 +42,7 @@ __all__ = [
     "parse_zoom",
     "crop_to_original",
     "pool_detections",
+    "north_majority",
     "look_scales",
     "image_mirror",
     "mirror_histograms",
@@ -211,6 +212,28 @@ def _pool_hist(hists: Sequence[np.ndarray], field: str, power: float = 1.0) -> n
     return sharp / max(float(sharp.sum()), 1e-300)
 
 
+def north_majority(looks: Sequence[Detection]) -> list[Detection]:
+    """The looks whose north points lie on the same end of the object's axis as most of them.
+
+    Each look's arm, north minus its own centre, points along the axis as that look sees it. Looks
+    that took the other end for the north (a mug from the side is nearly the same upside down) have
+    arms in the opposite direction, and the plain mean of two opposite arms lands near the centre: a
+    short arm, which the decoder reads as a view along the axis (elevation near 90 degrees), wrong
+    for both. So the arms are split by the sign of their projection on the principal direction of
+    all of them (the axis line in the image), and the side with more looks is kept; on a tie the side
+    of the first look. Looks without a north point are not counted. The looks come back in their order.
+    """
+    looks = list(looks)
+    if len(looks) < 2:
+        return looks
+    arms = np.array([np.asarray(d.north_px, dtype=np.float64) - np.asarray(d.center_px) for d in looks])
+    _, vectors = np.linalg.eigh(arms.T @ arms)
+    side = arms @ vectors[:, -1] >= 0.0
+    n_pos = int(side.sum())
+    keep = side if (n_pos > len(looks) - n_pos or (2 * n_pos == len(looks) and side[0])) else ~side
+    return [d for d, k in zip(looks, keep, strict=True) if k]
+
+
 def pool_detections(looks: Sequence[Detection], hist_power: float = 1.0) -> Detection:
     """One detection from several looks at the same object, all in the same camera (module docstring).
 
@@ -218,7 +241,8 @@ def pool_detections(looks: Sequence[Detection], hist_power: float = 1.0) -> Dete
     renormalised.
 
     The first look's object and score are kept; the pose is dropped (recompute it from the pooled
-    quantities). A north point is pooled from the looks that saw one.
+    quantities). A north point is pooled from the looks that saw one and that agree with most of them
+    on which end of the axis it is (:func:`north_majority`): the pooled centre plus their mean arm.
 
     Raises:
         KosnetError: no looks, or looks at different objects.
@@ -229,17 +253,18 @@ def pool_detections(looks: Sequence[Detection], hist_power: float = 1.0) -> Dete
     if len(names) != 1:
         raise field_error(KosnetError, "looks", "detections of one object", sorted(names))
     base = looks[0]
-    norths = [d for d in looks if d.north_px is not None and d.north_cov_px2 is not None]
+    center_px = np.mean([d.center_px for d in looks], axis=0)
+    norths = north_majority([d for d in looks if d.north_px is not None and d.north_cov_px2 is not None])
     return replace(
         base,
-        center_px=np.mean([d.center_px for d in looks], axis=0),
+        center_px=center_px,
         center_cov_px2=np.mean([d.center_cov_px2 for d in looks], axis=0),
         radius_px=float(np.exp(np.median([math.log(d.radius_px) for d in looks]))),
         radius_std_px=float(np.mean([d.radius_std_px for d in looks])),
         elevation_hist=_pool_hist([d.elevation_hist for d in looks], "elevation_hist", hist_power),
         azimuth_hist=_pool_hist([d.azimuth_hist for d in looks], "azimuth_hist", hist_power),
         inplane_x_hist=_pool_hist([d.inplane_x_hist for d in looks], "inplane_x_hist", hist_power),
-        north_px=np.mean([d.north_px for d in norths], axis=0) if norths else None,
+        north_px=center_px + np.mean([d.north_px - d.center_px for d in norths], axis=0) if norths else None,
         north_cov_px2=np.mean([d.north_cov_px2 for d in norths], axis=0) if norths else None,
         cam_from_object=None,
         pose_covariance=None,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from kosnet.data.crop import zoom_crop
-from kosnet.decode.zoom import ZoomConfig, crop_to_original, look_scales, pool_detections
+from kosnet.decode.zoom import ZoomConfig, crop_to_original, look_scales, north_majority, pool_detections
 from kosnet.errors import KosnetError, WeightsError
 from kosnet.geometry import CameraIntrinsics, kos_from_pose
 from kosnet.objects import load_object
@@ -87,7 +87,8 @@ def test_pooling_averages_pixels_takes_the_median_radius_and_a_linear_pool():
     pooled = pool_detections([a, b])
     np.testing.assert_allclose(pooled.center_px, [11, 21])
     assert pooled.radius_px == pytest.approx(30.0)
-    np.testing.assert_allclose(pooled.north_px, [10, 10])  # only the look that saw one
+    # Only the look that saw one: its arm (north - its centre, (0, -10)) from the pooled centre.
+    np.testing.assert_allclose(pooled.north_px, [11, 11])
     ha, hb = a.azimuth_hist / a.azimuth_hist.sum(), b.azimuth_hist / b.azimuth_hist.sum()
     np.testing.assert_allclose(pooled.azimuth_hist, 0.5 * (ha + hb))
     assert pooled.azimuth_hist.max() <= max(ha.max(), hb.max())  # never sharper than the sharpest look
@@ -98,6 +99,29 @@ def test_pooling_averages_pixels_takes_the_median_radius_and_a_linear_pool():
     one = pool_detections([a])
     np.testing.assert_allclose(one.azimuth_hist, ha)
     assert one.radius_px == pytest.approx(a.radius_px)
+
+
+def test_north_points_pool_from_the_looks_that_agree_on_the_axis_end():
+    # Three looks put the north above the centre, one below (the other end of the axis). The plain
+    # mean of the arms would be (0, -5): half the arm, read as a view along the axis.
+    up = [_det([10 + dx, 20], 15.0, 5, north=[10 + dx, 10 + dy]) for dx, dy in ((0, 0), (1, 1), (-1, -1))]
+    down = _det([10, 20], 15.0, 5, north=[10, 30])
+    kept = north_majority([down, *up])
+    assert kept == up  # in their order, the odd one out dropped
+    pooled = pool_detections([down, *up])
+    np.testing.assert_allclose(pooled.center_px, [10, 20])
+    np.testing.assert_allclose(pooled.north_px, [10, 10])  # the full arm, not (10, 15)
+    np.testing.assert_allclose(pooled.north_cov_px2, np.eye(2))
+    # The histograms still pool over every look (the calibration keeps the disagreement).
+    every = np.mean([d.azimuth_hist / d.azimuth_hist.sum() for d in [down, *up]], axis=0)
+    np.testing.assert_allclose(pooled.azimuth_hist, every)
+    # A tie keeps the first look's end; looks that agree are all kept, in any direction of the arm.
+    a, b = _det([0, 0], 9.0, 5, north=[-3, 4]), _det([0, 0], 9.0, 5, north=[3, -4])
+    assert north_majority([a, b]) == [a] and north_majority([b, a]) == [b]
+    same = [_det([0, 0], 9.0, 5, north=[3, 4]), _det([0, 0], 9.0, 5, north=[4, 3])]
+    assert north_majority(same) == same
+    np.testing.assert_allclose(pool_detections(same).north_px, [3.5, 3.5])
+    assert north_majority([]) == [] and north_majority([a]) == [a]
 
 
 def test_hist_power_sharpens_the_pooled_histograms_and_nothing_else():

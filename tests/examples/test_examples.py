@@ -550,7 +550,16 @@ def test_error_oracle_scores_each_substitution(tmp_path, capsys):
             assert 0.0 <= row[key] <= 1.0
         assert row["as decoded"] <= row["detected only"] + 1e-12  # misses only lower the AUC
         assert row["true translation"] >= row["as decoded"] - 0.05
-    assert "true distance" in capsys.readouterr().out
+        # The shares of 1 - AUC by cause cover every instance and add up to 1 - AUC, to within the 1/n
+        # by which the toolbox's step integration (each step at the accuracy after it) exceeds the area.
+        loss = row["loss"]
+        assert sum(c["instances"] for c in loss.values()) == row["n"]
+        total = sum(c["share"] for c in loss.values())
+        assert 1.0 - row["as decoded"] - 1e-9 <= total <= 1.0 - row["as decoded"] + 1.0 / row["n"] + 1e-9
+        assert loss["missed"]["instances"] == round(row["n"] * (1.0 - row["recall"]))
+    assert report["plate"]["loss"]["azimuth off > 30 deg"]["instances"] == 0  # no azimuth to be off
+    out = capsys.readouterr().out
+    assert "true distance" in out and "1 - AUC by cause" in out
 
 
 # ---- examples/fit_decode.py --------------------------------------------------------------------------
