@@ -105,6 +105,10 @@ def _predict_rows(quick: bool) -> list[dict]:
             predictors[f"zoom {label}, no edge refinement"] = Predictor(
                 "kosnet-kp7-small", edge_refine=EdgeRefineConfig()
             )
+        if shipped.decode_config.use_crossings:  # the same without KP7's crossings, for their cost
+            predictors[f"zoom {label}, no crossings"] = Predictor(
+                "kosnet-kp7-small", decode=replace(shipped.decode_config, use_crossings=False)
+            )
         if cfg.mirror:  # the same looks without their mirror images, for the mirror's cost
             predictors[f"zoom {label.removesuffix(',mirror')}, no edge refinement"] = Predictor(
                 "kosnet-kp7-small", zoom=replace(cfg, mirror=False), edge_refine=EdgeRefineConfig()

@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
 def _outline(predictor, obj, T, camera, supersample):  # noqa: ANN001, ANN202
     from kosnet.decode.refine import silhouette_outline
 
-    found = silhouette_outline(predictor._render_depth, obj, T, camera, supersample)
+    found = silhouette_outline(predictor.render_depth, obj, T, camera, supersample)
     return None if found is None else found[0]
 
 

@@ -2,7 +2,7 @@
 
     python examples/fit_decode.py runs/data_val --weights runs/kp7_p6/model.safetensors --out fit.json
 
-Five steps, each made of full evaluations (:func:`kosnet.decode.evaluation.evaluate`) of the
+Six steps, each made of full evaluations (:func:`kosnet.decode.evaluation.evaluate`) of the
 validation images, with the weights' own decode settings as the starting point:
 
 1. **Second looks.** Each candidate of ``--zooms`` (sets of magnifications separated by ``;``,
@@ -18,10 +18,15 @@ validation images, with the weights' own decode settings as the starting point:
    (``ZoomConfig.hist_power``: the pooled histograms raised to it and renormalised; 1 the plain
    linear pool, which is broader than its sharpest look) is scored by the same NLL with the settings
    of steps 1-3; the lowest is kept.
-5. **Edge refinement of the distance** (:mod:`kosnet.decode.refine`). Each ``--refine-weights`` value
+5. **KP7's box crossings** (``DecodeConfig.use_crossings``; the mug's +y crossing is its handle
+   tip). Each ``--crossing-temperatures`` value (``DecodeConfig.crossing_temperature``, the power of
+   the crossings' likelihood; ``off`` for no crossings) is scored by the same NLL with the settings of
+   steps 1-4; the lowest is kept (``off`` on a tie, as for a network without crossings).
+6. **Edge refinement of the distance** (:mod:`kosnet.decode.refine`). Each ``--refine-weights`` value
    (``EdgeRefineConfig.prior_weight``; ``off`` for none) is scored by the mean AUC with the settings
-   of steps 1-4; the best is kept. Steps 1-4 run without it. The detections and their edge scores are
-   computed once per image, so each weight costs only the choice of a scale.
+   of steps 1-5; the best is kept. Steps 1-5 run without it (it moves no angle, so their NLLs hold).
+   The detections and their edge scores are computed once per image, so each weight costs only the
+   choice of a scale.
 
 The JSON it writes (``--out``) holds the sidecar entries ``decode``, ``zoom`` and ``edge_refine``
 and, under ``fit``, every score it compared. Copy the entries into the network's ``.json`` sidecar
@@ -55,6 +60,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-radius-px", type=float, default=40.0, help="ZoomConfig.max_radius_px")
     parser.add_argument("--floors", default="1e-6,0.001,0.003,0.01", help="candidate histogram floors")
     parser.add_argument("--powers", default="1,1.25,1.5,2,2.5,3", help="candidate ZoomConfig.hist_power")
+    parser.add_argument(
+        "--crossing-temperatures",
+        default="off,0.1,0.15,0.25,0.5,1",
+        help="candidate DecodeConfig.crossing_temperature values in (0, 1] ('off': no crossings)",
+    )
     parser.add_argument(
         "--refine-weights",
         default="off,0,0.05,0.1,0.2,0.5",
@@ -94,6 +104,28 @@ def _zooms(text: str, max_radius_px: float) -> list[Any]:
         if z is None:
             raise field_error(KosnetError, "--zooms", "'off' or magnifications like 1.4,1.8 (not auto)", part)
         out.append(replace(z, max_radius_px=max_radius_px) if z.enabled else z)
+    return out
+
+
+def _temperatures(text: str) -> list[float | None]:
+    """``off,0.15,1`` -> [None, 0.15, 1.0] (None: no crossings)."""
+    from kosnet.errors import KosnetError, field_error
+
+    out: list[float | None] = []
+    for part in text.split(","):
+        part = part.strip().lower()
+        if part == "off":
+            out.append(None)
+            continue
+        try:
+            t = float(part)
+        except ValueError:
+            t = math.nan
+        if not (math.isfinite(t) and 0 < t <= 1):
+            raise field_error(
+                KosnetError, "--crossing-temperatures", "'off' or values in (0, 1] like off,0.15,1", text
+            )
+        out.append(t)
     return out
 
 
@@ -172,6 +204,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.max_images is not None and args.max_images < 1:
         raise field_error(KosnetError, "--max-images", "a positive count", args.max_images)
     refine_weights = _refine_weights(args.refine_weights)
+    temperatures = _temperatures(args.crossing_temperatures)
     predictor = Predictor(args.weights, edge_refine=EdgeRefineConfig())  # steps 1-4 without it
     if predictor.arch == "dope":
         raise field_error(KosnetError, "--weights", "a KOSNet network (DOPE has no histograms)", args.weights)
@@ -204,11 +237,12 @@ def _run(args: argparse.Namespace) -> int:
         rows = []
         for v in values:
             apply(v)
-            result = run(f"{label} {v:g}")
+            shown = "off" if v < 0 else f"{v:g}"  # a negative value stands for 'off'
+            result = run(f"{label} {shown}")
             cal, scores = result.calibration(), _score(result)
             rows.append((v, cal, scores))
             nll = "n/a" if cal["nll"] is None else f"{cal['nll']:.3f}"
-            print(f"{label} {v:g}: azimuth NLL {nll}, coverage_90 {cal['coverage_90']}, "
+            print(f"{label} {shown}: azimuth NLL {nll}, coverage_90 {cal['coverage_90']}, "
                   + ", ".join(f"{n} {a:.3f}" for n, a in scores.items()))
         return rows
 
@@ -229,6 +263,18 @@ def _run(args: argparse.Namespace) -> int:
     power_rows = nll_grid("hist_power", powers, set_power) if zoom.enabled else []
     zoom = replace(zoom, hist_power=lowest_nll(power_rows, zoom.hist_power))
     predictor.zoom_config = zoom
+    at_floor = predictor.decode_config
+
+    def set_crossings(t: float) -> None:  # t: a temperature, or -1 for no crossings
+        on = t > 0
+        predictor.decode_config = replace(at_floor, use_crossings=on, crossing_temperature=t if on else 1.0)
+
+    crossing_rows = nll_grid("crossings", [-1.0 if t is None else t for t in temperatures], set_crossings)
+    scored = [row for row in crossing_rows if row[1]["nll"] is not None]
+    best_nll = min((row[1]["nll"] for row in scored), default=None)
+    # The lowest NLL; no crossings (-1) wins a tie, as for a network whose crossings change nothing.
+    crossing = next((row[0] for row in sorted(scored, key=lambda r: r[0]) if row[1]["nll"] == best_nll), -1.0)
+    set_crossings(crossing)
     refine_rows = []
     cached = _RefineCache(predictor)
     for w in refine_weights:
@@ -241,7 +287,11 @@ def _run(args: argparse.Namespace) -> int:
     mean_auc = lambda row: sum(row[1].values()) / max(len(row[1]), 1)  # noqa: E731
     best_refine = max(refine_rows, key=mean_auc)[0] if refine_rows else None
     report = {
-        "decode": {"hist_floor": floor, "radius_scale": round(scale, 5)},
+        "decode": {
+            "hist_floor": floor,
+            "radius_scale": round(scale, 5),
+            **({"use_crossings": True, "crossing_temperature": crossing} if crossing > 0 else {}),
+        },
         "zoom": {**asdict(zoom), "zooms": list(zoom.zooms)} if zoom.enabled else None,
         "edge_refine": None if best_refine is None else {"enabled": True, "prior_weight": best_refine},
         "fit": {
@@ -261,6 +311,11 @@ def _run(args: argparse.Namespace) -> int:
             "hist_power": [
                 {"hist_power": p, "azimuth_nll": c["nll"], "coverage_90": c["coverage_90"], "auc": s}
                 for p, c, s in power_rows
+            ],
+            "crossings": [
+                {"crossing_temperature": None if t < 0 else t, "azimuth_nll": c["nll"],
+                 "coverage_90": c["coverage_90"], "auc": a}
+                for t, c, a in crossing_rows
             ],
             "edge_refine": [{"prior_weight": w, "auc": s} for w, s in refine_rows],
         },

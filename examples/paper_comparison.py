@@ -34,7 +34,10 @@ def main(argv: list[str] | None = None) -> int:
         "--no-north-arm", action="store_true", help="decode without the north arm's elevation evidence"
     )
     parser.add_argument(
-        "--crossings", action="store_true", help="decode KP7 with its box-crossing azimuth evidence"
+        "--crossings",
+        choices=("auto", "on", "off"),
+        default="auto",
+        help="KP7's box-crossing azimuth evidence (auto: each network's sidecar setting)",
     )
     parser.add_argument(
         "--zoom",
@@ -79,8 +82,10 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     for weights in args.weights.split(","):
         # the decoder settings of its sidecar, then these flags
         predictor = Predictor(weights, zoom=parse_zoom(args.zoom))
+        sidecar_crossings = predictor.decode_config.use_crossings
+        crossings = args.crossings == "on" or (args.crossings == "auto" and sidecar_crossings)
         predictor.decode_config = replace(
-            predictor.decode_config, use_north_arm=not args.no_north_arm, use_crossings=args.crossings
+            predictor.decode_config, use_north_arm=not args.no_north_arm, use_crossings=crossings
         )
         res = evaluate(
             predictor,

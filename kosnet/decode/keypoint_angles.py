@@ -39,6 +39,10 @@ __all__ = ["KeypointSighting", "keypoint_log_likelihood", "map_viewpoint", "refi
 OUTLIER_EPS = math.exp(-0.5 * 3.0**2)
 """Floor of a keypoint's likelihood relative to its peak (a 3-sigma miss)."""
 
+ELEVATION_PRUNE = 1e-5
+"""Elevation bins below this fraction of the histogram's peak are left out of :func:`refine_azimuth`'s
+marginal (a bounded error; see there)."""
+
 FINE_STEP_RAD = math.radians(0.5)
 FINE_HALF_WIDTH_RAD = math.radians(5.0)
 
@@ -136,12 +140,16 @@ def refine_azimuth(
     obj: ObjectModel,
     extra: Sequence[KeypointSighting],
     std_floor_px: float = 2.0,
+    temperature: float = 1.0,
 ) -> np.ndarray:
     """The azimuth histogram times the extra keypoints' likelihood, marginalised over elevation.
 
     Args:
         det: a detection with a north point and histograms (the network's).
         extra: sightings of keypoints 2..6 (see :class:`KeypointSighting`).
+        temperature: the likelihood is raised to this power (in (0, 1]: 1 trusts the keypoints'
+            spreads as they are; below 1 tempers a likelihood that is sharper than the keypoints'
+            errors, which are not independent of the histogram's).
 
     Returns:
         The refined histogram, scaled to the input histogram's maximum (the network's scale).
@@ -152,15 +160,21 @@ def refine_azimuth(
     inplane_z, north = _north(det, camera)
     az_bins = circular_bins(h_az.size)
     el_bins = elevation_bins(det.elevation_hist.size)
-    az, el = np.meshgrid(az_bins.centers, el_bins.centers, indexing="ij")  # (n_az, n_el)
+    h_el = np.clip(np.asarray(det.elevation_hist, dtype=np.float64), 1e-12, None)
+    # Elevations whose histogram value is below ELEVATION_PRUNE of its peak are left out of both sums.
+    # The north point lies on the axis, so its likelihood depends on the elevation only, and being
+    # robust it is within OUTLIER_EPS of its peak everywhere: the left-out weight is below
+    # 36 * ELEVATION_PRUNE / OUTLIER_EPS (0.03) of the kept weight, and the marginal changes by less
+    # than that, relative. It saves most of the poses (a peaked histogram keeps a few bins).
+    keep = h_el >= ELEVATION_PRUNE * h_el.max()
+    az, el = np.meshgrid(az_bins.centers, el_bins.centers[keep], indexing="ij")  # (n_az, n_kept)
     R, t = poses_from_kos_z(det.center_px, det.radius_px, inplane_z, az.ravel(), el.ravel(), camera, obj)
     log_north = keypoint_log_likelihood(R, t, obj, [north], camera, std_floor_px).reshape(az.shape)
     log_extra = keypoint_log_likelihood(R, t, obj, extra, camera, std_floor_px).reshape(az.shape)
-    h_el = np.clip(np.asarray(det.elevation_hist, dtype=np.float64), 1e-12, None)
-    log_w = np.log(h_el)[None, :] + log_north
+    log_w = np.log(h_el[keep])[None, :] + log_north
     log_w -= log_w.max()
     log_extra -= log_extra.max()
     w = np.exp(log_w)
     lik = (w * np.exp(log_extra)).sum(axis=1) / w.sum(axis=1)  # (n_az,)
-    refined = h_az * lik
+    refined = h_az * lik**temperature
     return refined * (h_az.max() / refined.max())

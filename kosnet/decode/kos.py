@@ -8,7 +8,7 @@ network-input camera; :func:`to_original_camera` maps them back to the camera of
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -67,9 +67,12 @@ class DecodeConfig:
             near.
         use_north_arm: the MAP viewpoint also weighs the north point's arm length (docs/decoding.md).
         use_crossings: KP7's box crossings refine the azimuth histogram (docs/decoding.md). Off by
-            default: with the shipped KP7 network's crossings (its handle point is within a cell only
-            about 30% of the time) it made the azimuth histograms overconfident (coverage_90 0.68
-            against 0.86 without) and did not improve ADD.
+            default (a network's crossing points may be unreliable; at 2,200 steps the shipped KP7
+            network's made its histograms overconfident); the shipped ``kosnet-kp7-small`` sidecar
+            turns them on with the temperature fitted on validation data.
+        crossing_temperature: the crossings' likelihood is raised to this power, in (0, 1]
+            (:func:`~kosnet.decode.keypoint_angles.refine_azimuth`); fitted for the lowest azimuth NLL
+            (``examples/fit_decode.py``).
     """
 
     stride: int = 8
@@ -86,11 +89,15 @@ class DecodeConfig:
     radius_scale: float = 1.0
     use_north_arm: bool = True
     use_crossings: bool = False
+    crossing_temperature: float = 1.0
 
     def __post_init__(self) -> None:
         k = self.radius_scale
         if not isinstance(k, (int, float)) or not math.isfinite(k) or k <= 0:
             raise field_error(KosnetError, "decode.radius_scale", "a finite number > 0", k)
+        t = self.crossing_temperature
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t) or not 0 < t <= 1:
+            raise field_error(KosnetError, "decode.crossing_temperature", "a number in (0, 1]", t)
 
 
 def histogram_mean_std(hist: np.ndarray, circular: bool, lo: float, hi: float) -> tuple[float, float]:
@@ -334,6 +341,8 @@ def decode_kosnet(
     config: DecodeConfig = DecodeConfig(),
     *,
     with_pose: bool = True,
+    only: Collection[str] | None = None,
+    nearest_px: np.ndarray | None = None,
 ) -> list[Detection]:
     """Decode one image's KOSNet maps into detections (network-input camera).
 
@@ -345,6 +354,9 @@ def decode_kosnet(
         config: thresholds and target widths.
         with_pose: also attach the MAP pose and its Gaussian covariance (``cam_from_object``,
             ``pose_covariance``).
+        only: decode only these objects' channels (all by default).
+        nearest_px: return, per object, only the detection whose centre is nearest this (2,) pixel
+            (the others are not decoded: a second look wants the object in its middle).
 
     Returns:
         Detections, strongest first per object. An image with no centre peak gives an empty list.
@@ -353,6 +365,8 @@ def decode_kosnet(
     out: list[Detection] = []
     s = config.stride
     for j, obj in enumerate(objects):
+        if only is not None and obj.name not in only:
+            continue
         kp = _block(maps, "keypoints", j, n_obj)
         links = _block(maps, "links", j, n_obj)
         circle = _block(maps, "circle", j, n_obj)[0]
@@ -381,7 +395,15 @@ def decode_kosnet(
             )
             for c in (extra_channels if kp.shape[0] == 7 and config.use_crossings else [])
         }
+        if nearest_px is not None:
+            u, v = np.asarray(nearest_px, dtype=np.float64)
+            centres = sorted(
+                centres, key=lambda pk: math.hypot(cell_to_pixel(pk.x, s) - u, cell_to_pixel(pk.y, s) - v)
+            )
+        found_before = len(out)
         for pk in centres:
+            if nearest_px is not None and len(out) > found_before:
+                break
             center_px = np.array([cell_to_pixel(pk.x, s), cell_to_pixel(pk.y, s)], dtype=np.float64)
             center_cov = _spread_cov(pk.moments, config.keypoint_sigma_cells, s, config.min_center_std_px)
             radius = _radius(circle, pk.x, pk.y, config)
@@ -414,7 +436,8 @@ def decode_kosnet(
                 north_cov_px2=north_cov,
             )
             if extra:
-                det = replace(det, azimuth_hist=refine_azimuth(det, camera, obj, extra))
+                refined = refine_azimuth(det, camera, obj, extra, temperature=config.crossing_temperature)
+                det = replace(det, azimuth_hist=refined)
             if with_pose:
                 try:
                     T, cov = gaussian_pose(det, camera, obj, north_arm=config.use_north_arm)

@@ -381,7 +381,7 @@ class Predictor:
                 det,
                 self.object_model(det.object),
                 self.edge_refine,
-                self._render_depth,
+                self.render_depth,
                 gradients,
             )
         except RenderError as err:
@@ -390,9 +390,16 @@ class Predictor:
             self.edge_refine = replace(self.edge_refine, enabled=False)
             return EdgeRefinement(det, 1.0, self.edge_refine.scales, None)
 
-    def _render_depth(
+    def render_depth(
         self, obj: ObjectModel, cam_from_obj: np.ndarray, camera: CameraIntrinsics
     ) -> np.ndarray:
+        """The (H, W) depth image (metres, 0 off the object) of ``obj`` alone at ``cam_from_obj``, as the
+        edge refinement renders it (:func:`kosnet.decode.refine.silhouette_outline`). The renderers of
+        the last four cameras are kept.
+
+        Raises:
+            RenderError: no EGL context (the renderer is unavailable).
+        """
         from kosnet.render import Renderer, Scene, SceneObject
 
         key = (camera.fx, camera.fy, camera.cx, camera.cy, camera.width, camera.height)
@@ -453,14 +460,13 @@ class Predictor:
         gate_px = cfg.gate_cells * self.decode_config.stride
         for (i, z, crop, crop_camera, A, mirrored), m in zip(jobs, maps, strict=True):
             name = detections[i].object
-            found = [
-                d
-                for d in decode_kosnet(m, self.objects, crop_camera, self.decode_config, with_pose=False)
-                if d.object == name
-            ]
+            found = decode_kosnet(  # only the object nearest the crop's middle is decoded
+                m, self.objects, crop_camera, self.decode_config,
+                with_pose=False, only=(name,), nearest_px=middle,
+            )
             if not found:
                 continue
-            best = min(found, key=lambda d: float(np.linalg.norm(d.center_px - middle)))
+            (best,) = found
             if float(np.linalg.norm(best.center_px - middle)) <= max(0.5 * best.radius_px, gate_px):
                 looks[i].append(Look(z, crop, crop_camera, A, best, mirrored))
         return looks

@@ -111,10 +111,10 @@ def test_predict_rows_time_one_look_beside_the_second_looks():
     rows = _predict_rows(True)
     looks = [r["looks"] for r in rows]
     assert looks[:2] == ["one look", "zoom 1.4,1.8"] and looks[2].endswith("(shipped)")
-    # what the sidecar adds (the edge refinement, mirrored looks) is timed without it too
+    # what the sidecar adds (the edge refinement, the crossings, mirrored looks) is timed without it too
     shipped = looks[2].removesuffix(" (shipped)")
-    assert all(k.startswith(shipped.removesuffix(",mirror")) and k.endswith(", no edge refinement")
-               for k in looks[3:])
-    assert len(looks) == len(set(looks)) <= 5
+    assert all(k.startswith(shipped.removesuffix(",mirror"))
+               and (k.endswith(", no edge refinement") or k.endswith(", no crossings")) for k in looks[3:])
+    assert len(looks) == len(set(looks)) <= 6
     assert all(r["detections"] == 3 for r in rows)  # the three rendered mugs
     assert rows[0]["ratio_to_one_look"] == 1.0 and all(r["median_ms"] > 0 for r in rows)

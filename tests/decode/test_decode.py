@@ -192,6 +192,34 @@ def test_kp7_handle_keypoint_recovers_an_unlearned_azimuth(azimuth):
     assert np.ptp(kp2.azimuth_hist) < 1e-6 * kp2.azimuth_hist.max()
 
 
+def test_crossing_temperature_tempers_the_keypoints_likelihood():
+    """With a flat network histogram the refined histogram is the crossings' likelihood itself, so a
+    temperature t gives its t-th power: log h_t = t log h_1 + const."""
+    from kosnet.decode.kos import DecodeConfig
+
+    mug = load_object("mug")
+    T = mug_pose(azimuth_deg=95.0, elevation_deg=20.0)
+    maps, objs = oracle_maps([(mug, T)], keypoints=7)
+    flat = _flatten(maps, "azimuth")
+    (full,) = decode_kosnet(flat, objs, CAM, DecodeConfig(use_crossings=True))
+    (half,) = decode_kosnet(flat, objs, CAM, DecodeConfig(use_crossings=True, crossing_temperature=0.5))
+    log_full, log_half = np.log(full.azimuth_hist), np.log(half.azimuth_hist)
+    np.testing.assert_allclose(log_half - log_half.max(), 0.5 * (log_full - log_full.max()), atol=1e-9)
+    assert np.argmax(half.azimuth_hist) == np.argmax(full.azimuth_hist)  # the same mode, less sharp
+    (one,) = decode_kosnet(flat, objs, CAM, DecodeConfig(use_crossings=True, crossing_temperature=1.0))
+    np.testing.assert_allclose(one.azimuth_hist, full.azimuth_hist)
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.5, 1.5, math.nan, True])
+def test_crossing_temperature_must_lie_in_0_1(bad):
+    from kosnet.decode.kos import DecodeConfig
+    from kosnet.errors import KosnetError
+
+    with pytest.raises(KosnetError) as err:
+        DecodeConfig(crossing_temperature=bad)
+    assert err.value.field == "decode.crossing_temperature"
+
+
 def test_kp7_leaves_a_symmetric_objects_azimuth_to_the_network():
     """The plate's +-x, +-y crossings are undefined (free rotation about z): its azimuth is the network's."""
     plate = load_object("plate")
@@ -303,3 +331,45 @@ def test_two_mugs_two_cells_apart_are_both_detected():
     dets = decode_kosnet(maps, objs, CAM)
     assert len(dets) == 2
     np.testing.assert_allclose(sorted(d.center_px[0] for d in dets), centres, atol=1.0)
+
+
+def test_decoding_only_some_objects_or_only_the_one_nearest_a_pixel():
+    mug, plate = load_object("mug"), load_object("plate")
+    poses = [mug_pose(distance=0.8, shift=(-0.06, 0.0)), mug_pose(distance=0.8, shift=(0.06, 0.0))]
+    plate_pose = mug_pose(distance=0.9, shift=(0, 0.08))
+    maps, objs = oracle_maps([(mug, poses[0]), (mug, poses[1]), (plate, plate_pose)])
+    every = decode_kosnet(maps, objs, CAM)
+    assert sorted(d.object for d in every) == ["mug", "mug", "plate"]
+    mugs = decode_kosnet(maps, objs, CAM, only=("mug",))
+    assert [d.object for d in mugs] == ["mug", "mug"]
+    for got, want in zip(mugs, [d for d in every if d.object == "mug"], strict=True):
+        np.testing.assert_allclose(got.cam_from_object, want.cam_from_object)
+    for T in poses:  # the mug nearest each centre, and nothing else
+        c = kos_from_pose(T, CAM, mug).center_px
+        (near,) = decode_kosnet(maps, objs, CAM, only=("mug",), nearest_px=c + 3.0)
+        assert np.linalg.norm(near.center_px - c) < 4.0
+        want = min((d for d in mugs), key=lambda d: np.linalg.norm(d.center_px - c))
+        np.testing.assert_allclose(near.azimuth_hist, want.azimuth_hist)
+
+
+def test_refine_azimuth_leaves_out_only_elevations_that_cannot_matter():
+    """Pruning elevation bins below ELEVATION_PRUNE of the peak changes the refined histogram by less
+    than the documented bound (here: a histogram with a floor, as the decoder makes them)."""
+    from kosnet.decode import keypoint_angles as ka
+
+    mug = load_object("mug")
+    T = mug_pose(azimuth_deg=95.0, elevation_deg=20.0)
+    maps, objs = oracle_maps([(mug, T)], keypoints=7)
+    config = DecodeConfig(use_crossings=True, hist_floor=1e-7)
+    (pruned,) = decode_kosnet(_flatten(maps, "azimuth"), objs, CAM, config)
+    kept = ka.ELEVATION_PRUNE
+    try:
+        ka.ELEVATION_PRUNE = 0.0
+        (full,) = decode_kosnet(_flatten(maps, "azimuth"), objs, CAM, config)
+    finally:
+        ka.ELEVATION_PRUNE = kept
+    h_el = pruned.elevation_hist
+    assert (h_el >= kept * h_el.max()).sum() < 12  # most of the 36 elevations were left out
+    bound = 36 * kept / ka.OUTLIER_EPS
+    np.testing.assert_allclose(pruned.azimuth_hist, full.azimuth_hist, rtol=bound)
+    assert not np.array_equal(pruned.azimuth_hist, full.azimuth_hist)  # pruning did change something

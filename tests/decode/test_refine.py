@@ -180,7 +180,7 @@ def test_without_a_renderer_the_predictor_keeps_the_networks_distance(caplog):
     def no_egl(*_):
         raise RenderError("EGL: no display (a test's stand-in)", field="renderer")
 
-    predictor._render_depth = no_egl
+    predictor.render_depth = no_egl
     with caplog.at_level("WARNING", logger="kosnet.decode.predictor"):
         (det,) = predictor.predict(image, cam, objects=["mug"]).view.detections
     np.testing.assert_allclose(det.cam_from_object, expected.cam_from_object)

@@ -569,7 +569,8 @@ def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_flo
     example = load_example("fit_decode")
     out = tmp_path / "fit.json"
     argv = ["--weights", "kosnet-kp7-small", "--zooms", "off;1.4;1.4,mirror", "--floors", "1e-6,0.05",
-            "--powers", "1,2", "--refine-weights", "off,0,0.05", "--out", str(out)]
+            "--powers", "1,2", "--crossing-temperatures", "off,0.15,1", "--refine-weights", "off,0,0.05",
+            "--out", str(out)]
     assert example.main(argv) == 0
     report = json.loads(out.read_text())
     fit = report["fit"]
@@ -586,6 +587,12 @@ def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_flo
         assert powers == {}
     else:
         assert set(powers) == {1.0, 2.0} and report["zoom"]["hist_power"] == min(powers, key=powers.get)
+    crossings = {row["crossing_temperature"]: row["azimuth_nll"] for row in fit["crossings"]}
+    assert set(crossings) == {None, 0.15, 1.0}
+    lowest = min(crossings.values())
+    chosen = next(t for t in (None, 0.15, 1.0) if crossings[t] == lowest)  # 'off' first on a tie
+    assert report["decode"].get("crossing_temperature") == chosen
+    assert report["decode"].get("use_crossings", False) == (chosen is not None)
     rows = fit["edge_refine"]
     assert [row["prior_weight"] for row in rows] == [None, 0.0, 0.05]
     best_refine = max(rows, key=lambda row: sum(row["auc"].values()) / len(row["auc"]))["prior_weight"]
@@ -602,6 +609,8 @@ def test_fit_decode_keeps_the_best_zoom_the_median_radius_and_the_lowest_nll_flo
         ["--floors", "-1"],
         ["--floors", "x"],
         ["--powers", "0"],
+        ["--crossing-temperatures", "0"],
+        ["--crossing-temperatures", "1.5,off"],
         ["--zooms", "auto"],
         ["--zooms", "0.5"],
         ["--max-images", "0"],
