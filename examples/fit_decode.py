@@ -107,8 +107,8 @@ def _zooms(text: str, max_radius_px: float) -> list[Any]:
     return out
 
 
-def _temperatures(text: str) -> list[float | None]:
-    """``off,0.15,1`` -> [None, 0.15, 1.0] (None: no crossings)."""
+def _off_or_values(text: str, flag: str, ok: Callable[[float], bool], like: str) -> list[float | None]:
+    """``off,0.15,1`` -> [None, 0.15, 1.0] (None: the step's 'off'); each value must pass ``ok``."""
     from kosnet.errors import KosnetError, field_error
 
     out: list[float | None] = []
@@ -118,35 +118,24 @@ def _temperatures(text: str) -> list[float | None]:
             out.append(None)
             continue
         try:
-            t = float(part)
+            v = float(part)
         except ValueError:
-            t = math.nan
-        if not (math.isfinite(t) and 0 < t <= 1):
-            raise field_error(
-                KosnetError, "--crossing-temperatures", "'off' or values in (0, 1] like off,0.15,1", text
-            )
-        out.append(t)
+            v = math.nan
+        if not (math.isfinite(v) and ok(v)):
+            raise field_error(KosnetError, flag, like, text)
+        out.append(v)
     return out
+
+
+def _temperatures(text: str) -> list[float | None]:
+    """``off,0.15,1`` -> [None, 0.15, 1.0] (None: no crossings)."""
+    like = "'off' or values in (0, 1] like off,0.15,1"
+    return _off_or_values(text, "--crossing-temperatures", lambda t: 0 < t <= 1, like)
 
 
 def _refine_weights(text: str) -> list[float | None]:
     """``off,0,0.05`` -> [None, 0.0, 0.05] (None: no edge refinement)."""
-    from kosnet.errors import KosnetError, field_error
-
-    out: list[float | None] = []
-    for part in text.split(","):
-        part = part.strip().lower()
-        if part == "off":
-            out.append(None)
-            continue
-        try:
-            w = float(part)
-        except ValueError:
-            w = math.nan
-        if not math.isfinite(w) or w < 0:
-            raise field_error(KosnetError, "--refine-weights", "'off' or weights >= 0 like off,0,0.05", text)
-        out.append(w)
-    return out
+    return _off_or_values(text, "--refine-weights", lambda w: w >= 0, "'off' or weights >= 0 like off,0,0.05")
 
 
 class _RefineCache:
