@@ -116,6 +116,8 @@ def test_sidecar_decode_settings_are_the_defaults_and_an_explicit_config_wins(ra
         ({"hist_floor": -1.0}, "decode.hist_floor"),
         ({"use_north_arm": 1}, "decode.use_north_arm"),
         ({"radius_scale": 0.0}, "decode.radius_scale"),
+        ({"crossing_temperature": 2.0}, "decode.crossing_temperature"),
+        ({"use_crossings": True, "crossing_temperature": "warm"}, "decode.crossing_temperature"),
         ([0.01], "decode"),
     ],
 )
@@ -137,6 +139,15 @@ def test_shipped_kp7_network_carries_its_validation_fitted_histogram_floor():
     best = min(floors, key=lambda row: row["azimuth_nll"])
     assert Predictor("kosnet-kp7-small").decode_config.hist_floor == best["hist_floor"]
     assert len(floors) >= 3
+
+
+def test_shipped_kp7_network_carries_its_validation_fitted_crossing_temperature():
+    grid = _kp7_sidecar()["decode_fit"]["crossings"]
+    best = min(grid, key=lambda row: row["azimuth_nll"])
+    config = Predictor("kosnet-kp7-small").decode_config
+    assert best["crossing_temperature"] is not None  # the crossings won over none
+    assert config.use_crossings and config.crossing_temperature == best["crossing_temperature"]
+    assert None in {row["crossing_temperature"] for row in grid} and len(grid) >= 4
 
 
 def test_shipped_kp7_network_carries_its_validation_fitted_radius_scale():
