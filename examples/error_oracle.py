@@ -15,6 +15,8 @@ instance's share of ``1 - AUC`` is min(error, 10 cm) / 10 cm / n. The shares are
 ``missed``; ``axis off > 30 deg`` (the object's z axis: a north point taken at the wrong end, a view
 from below taken for one from above); ``azimuth off > 30 deg`` (the rest, whose azimuth alone is that
 far off; objects without continuous symmetry); then the others, ``within 2 cm`` and ``over 2 cm``.
+Last, the median translation error of the matched instances that are partly hidden (``visib_fract``
+below 0.95) and of the others: the network reads an occluded object's circle from what shows of it.
 
 With no DATA it renders a tiny test set (two images), so that the script runs anywhere.
 """
@@ -32,6 +34,7 @@ import numpy as np
 VARIANTS = ("as decoded", "true distance", "true translation", "true rotation")
 CAUSES = ("missed", "axis off > 30 deg", "azimuth off > 30 deg", "within 2 cm", "over 2 cm")
 GROSS_DEG = 30.0
+OCCLUDED_BELOW = 0.95
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,6 +102,9 @@ def _run(args: argparse.Namespace) -> int:
     n = len(dataset) if args.max_images is None else min(args.max_images, len(dataset))
     errors = {o.name: {v: [] for v in VARIANTS} for o in predictor.objects}
     causes: dict[str, list[str]] = {o.name: [] for o in predictor.objects}
+    translation_mm: dict[str, dict[str, list[float]]] = {
+        o.name: {"occluded": [], "clear": []} for o in predictor.objects
+    }
     points = {o.name: o.points(1000) for o in predictor.objects}
     for i in tqdm(range(n), desc="images", unit="img", disable=None):
         rec = dataset[i]
@@ -132,6 +138,9 @@ def _run(args: argparse.Namespace) -> int:
                     d = (a_est - kos_from_pose(inst.cam_from_obj, rec.camera, obj).azimuth + math.pi)
                     azimuth = math.degrees(abs(d % (2 * math.pi) - math.pi))
                 causes[obj.name].append(_cause(errors[obj.name]["as decoded"][-1], axis, azimuth))
+                hidden = inst.visib_fract is not None and inst.visib_fract < OCCLUDED_BELOW
+                t_err = np.linalg.norm(np.asarray(det.cam_from_object)[:3, 3] - inst.cam_from_obj[:3, 3])
+                translation_mm[obj.name]["occluded" if hidden else "clear"].append(1e3 * float(t_err))
     report: dict[str, dict] = {}
     for obj in predictor.objects:
         e = errors[obj.name]
@@ -154,6 +163,17 @@ def _run(args: argparse.Namespace) -> int:
         print(f"{obj.name:<6} {row['metric']} AUC: {cells}  recall {row['recall']:.3f}  n {row['n']}")
         lost = "  ".join(f"{c} {shares[c]:.3f} ({counts[c]})" for c in CAUSES)
         print(f"{'':<6} 1 - AUC by cause (share, instances): {lost}")
+        by_vis = {
+            k: {"median_mm": float(np.median(v)) if v else None, "instances": len(v)}
+            for k, v in translation_mm[obj.name].items()
+        }
+        row["translation_by_visibility"] = by_vis
+        parts = []
+        for k, r in by_vis.items():
+            median = "-" if r["median_mm"] is None else f"{r['median_mm']:.1f}"
+            parts.append(f"{k} {median} mm ({r['instances']})")
+        shown = "  ".join(parts)
+        print(f"{'':<6} median translation error, occluded (visib < {OCCLUDED_BELOW}) / clear: {shown}")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -557,9 +557,13 @@ def test_error_oracle_scores_each_substitution(tmp_path, capsys):
         total = sum(c["share"] for c in loss.values())
         assert 1.0 - row["as decoded"] - 1e-9 <= total <= 1.0 - row["as decoded"] + 1.0 / row["n"] + 1e-9
         assert loss["missed"]["instances"] == round(row["n"] * (1.0 - row["recall"]))
+        by_vis = row["translation_by_visibility"]
+        matched = row["n"] - loss["missed"]["instances"]
+        assert by_vis["occluded"]["instances"] + by_vis["clear"]["instances"] == matched
+        assert all(r["median_mm"] is None or r["median_mm"] >= 0 for r in by_vis.values())
     assert report["plate"]["loss"]["azimuth off > 30 deg"]["instances"] == 0  # no azimuth to be off
     out = capsys.readouterr().out
-    assert "true distance" in out and "1 - AUC by cause" in out
+    assert "true distance" in out and "1 - AUC by cause" in out and "occluded (visib < 0.95)" in out
 
 
 # ---- examples/fit_decode.py --------------------------------------------------------------------------
