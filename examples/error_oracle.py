@@ -86,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from kosnet.data.bop import BopDataset
-    from kosnet.decode.evaluation import match_detections
+    from kosnet.decode.evaluation import kos_errors, match_detections
     from kosnet.decode.predictor import Predictor
     from kosnet.decode.zoom import parse_zoom
     from kosnet.geometry import kos_from_pose
@@ -114,10 +114,9 @@ def _run(args: argparse.Namespace) -> int:
                 inst for inst in rec.instances
                 if inst.name == obj.name and (inst.visib_fract is None or inst.visib_fract >= 0.1)
             ]
-            truths = []
-            for inst in insts:
-                k = kos_from_pose(inst.cam_from_obj, rec.camera, obj)
-                truths.append((inst, np.asarray(k.center_px), float(k.radius_px)))
+            kos = [kos_from_pose(inst.cam_from_obj, rec.camera, obj) for inst in insts]
+            pairs = zip(insts, kos, strict=True)
+            truths = [(inst, np.asarray(k.center_px), float(k.radius_px)) for inst, k in pairs]
             dets = [d for d in pred.view.detections if d.object == obj.name and d.cam_from_object is not None]
             matches = match_detections(dets, truths)
             metric = adi if obj.symmetry.is_symmetric else add
@@ -130,17 +129,11 @@ def _run(args: argparse.Namespace) -> int:
                 if det is None:
                     causes[obj.name].append("missed")
                     continue
-                R, G = np.asarray(det.cam_from_object)[:3, :3], inst.cam_from_obj[:3, :3]
-                axis = math.degrees(math.acos(float(np.clip(R[:, 2] @ G[:, 2], -1.0, 1.0))))
-                azimuth = math.nan
-                if not obj.symmetry.is_continuous_z:
-                    a_est = kos_from_pose(det.cam_from_object, rec.camera, obj).azimuth
-                    d = (a_est - kos_from_pose(inst.cam_from_obj, rec.camera, obj).azimuth + math.pi)
-                    azimuth = math.degrees(abs(d % (2 * math.pi) - math.pi))
-                causes[obj.name].append(_cause(errors[obj.name]["as decoded"][-1], axis, azimuth))
+                budget = kos_errors(det, kos[j], inst.cam_from_obj, rec.camera, obj)
+                err = errors[obj.name]["as decoded"][-1]
+                causes[obj.name].append(_cause(err, budget["axis_deg"], budget["azimuth_deg"]))
                 hidden = inst.visib_fract is not None and inst.visib_fract < OCCLUDED_BELOW
-                t_err = np.linalg.norm(np.asarray(det.cam_from_object)[:3, 3] - inst.cam_from_obj[:3, 3])
-                translation_mm[obj.name]["occluded" if hidden else "clear"].append(1e3 * float(t_err))
+                translation_mm[obj.name]["occluded" if hidden else "clear"].append(budget["translation_mm"])
     report: dict[str, dict] = {}
     for obj in predictor.objects:
         e = errors[obj.name]

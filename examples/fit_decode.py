@@ -260,9 +260,9 @@ def _run(args: argparse.Namespace) -> int:
 
     crossing_rows = nll_grid("crossings", [-1.0 if t is None else t for t in temperatures], set_crossings)
     scored = [row for row in crossing_rows if row[1]["nll"] is not None]
-    best_nll = min((row[1]["nll"] for row in scored), default=None)
-    # The lowest NLL; no crossings (-1) wins a tie, as for a network whose crossings change nothing.
-    crossing = next((row[0] for row in sorted(scored, key=lambda r: r[0]) if row[1]["nll"] == best_nll), -1.0)
+    # The lowest NLL; on a tie the lowest value, so no crossings (-1) wins, as for a network whose
+    # crossings change nothing.
+    crossing = min(scored, key=lambda row: (row[1]["nll"], row[0]))[0] if scored else -1.0
     set_crossings(crossing)
     refine_rows = []
     cached = _RefineCache(predictor)

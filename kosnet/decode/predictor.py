@@ -342,7 +342,7 @@ class Predictor:
                     continue
                 detections.append(to_original_camera(det, scale, pad, camera, obj))
         else:
-            for det in decode_kosnet(maps, self.objects, boxed_cam, self.decode_config):
+            for det in decode_kosnet(maps, self.objects, boxed_cam, self.decode_config, only=objects):
                 obj = self.object_model(det.object)
                 north_arm = self.decode_config.use_north_arm
                 detections.append(to_original_camera(det, scale, pad, camera, obj, north_arm=north_arm))
