@@ -19,6 +19,18 @@ to ``zoom_jitter`` of the crop's size (:func:`kosnet.data.crop.zoom_crop`); the 
 crop's camera. It shows a 128x128 network its objects larger than the data has them, as the decoder's
 second looks (:mod:`kosnet.decode.zoom`) do. Its draws come from their own generator, so that runs
 without it keep their augmentations.
+
+Also off by default: a **left-right flip** (``flip_p``), applied by the Dataset after the zoom. With
+probability ``flip_p`` the input is flipped left to right, its camera becomes
+:meth:`~kosnet.geometry.camera.CameraIntrinsics.mirrored` and each instance's pose ``cam_from_obj``
+becomes ``M cam_from_obj M`` with ``M = diag(-1, 1, 1, 1)``: the flipped image is the world mirrored in
+the camera's y-z plane, and an object that is its own mirror image in its x = 0 plane
+(:attr:`~kosnet.objects.ObjectModel.mirror_symmetric_x`: the mug, whose handle lies on +y, and the
+plate) looks there exactly like itself at that pose, a proper rotation. The finite-difference angle
+spreads of the label carry over unchanged (the mirror maps each angle to minus itself or 180 degrees
+minus itself). Images that hold a labelled object without that symmetry are never flipped. It is the
+training-time counterpart of the decoder's mirrored looks (``ZoomConfig.mirror``). Its draws come
+from their own generator too.
 """
 
 from __future__ import annotations
@@ -52,9 +64,10 @@ class AugmentConfig:
     zoom_p: float = 0.0
     zoom_range: tuple[float, float] = (1.0, 2.0)
     zoom_jitter: float = 0.25
+    flip_p: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("blur_p", "noise_p", "channel_swap_p", "zoom_p"):
+        for name in ("blur_p", "noise_p", "channel_swap_p", "zoom_p", "flip_p"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise field_error(KosnetError, f"augment.{name}", "a probability in [0, 1]", v)

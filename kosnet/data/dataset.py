@@ -44,6 +44,9 @@ __all__ = ["BopKosDataset", "letterbox"]
 
 _log = logging.getLogger(__name__)
 
+_MIRROR = np.diag([-1.0, 1.0, 1.0, 1.0])
+"""x -> -x: in the camera frame the left-right flip of the image, in the object frame its mirror plane."""
+
 
 def letterbox(
     image: np.ndarray, camera: CameraIntrinsics, size: tuple[int, int]
@@ -151,6 +154,7 @@ class BopKosDataset(Dataset):
                     field="uncertainty",
                 )
         self.epoch = 0
+        self._mirror_cache: dict[int, bool] = {}
 
     def __len__(self) -> int:
         return len(self.bop)
@@ -172,8 +176,10 @@ class BopKosDataset(Dataset):
         return self.bop[index].camera.letterboxed(*self.input_size)[0]
 
     def _instance_targets(
-        self, rec: ImageRecord, camera: CameraIntrinsics, obj_id: int
+        self, rec: ImageRecord, camera: CameraIntrinsics, obj_id: int, mirrored: bool = False
     ) -> list[InstanceTarget]:
+        """The targets of one object's instances; ``mirrored``: as the left-right flipped input sees them
+        (each pose ``M cam_from_obj M``, :mod:`kosnet.data.augment`)."""
         model = self.bop.models[obj_id]
         K = ARCH_KEYPOINTS[self.arch]
         out = []
@@ -188,11 +194,10 @@ class BopKosDataset(Dataset):
                     "uncertainty='fd', found spike-mode labels; use uncertainty='spike'",
                     field="uncertainty",
                 )
-            stds = label_stds(inst.angle_stds, self.uncertainty, obj=model, cam_from_obj=inst.cam_from_obj)
+            cam_from_obj = _MIRROR @ inst.cam_from_obj @ _MIRROR if mirrored else inst.cam_from_obj
+            stds = label_stds(inst.angle_stds, self.uncertainty, obj=model, cam_from_obj=cam_from_obj)
             try:
-                out.append(
-                    InstanceTarget.from_pose(inst.cam_from_obj, camera, model, keypoint_count=K, stds=stds)
-                )
+                out.append(InstanceTarget.from_pose(cam_from_obj, camera, model, keypoint_count=K, stds=stds))
             except GeometryError as err:
                 _log.debug(
                     "scene %d image %d: skipping instance %d (%s)",
@@ -205,12 +210,32 @@ class BopKosDataset(Dataset):
 
     def input_view(self, index: int) -> tuple[np.ndarray, CameraIntrinsics]:
         """Sample ``index``'s network input before the colour augmentations, and its camera: the
-        letterboxed image, or in the current epoch the zoom augmentation's crop when it draws one."""
+        letterboxed image, or in the current epoch the zoom augmentation's crop when it draws one, flipped
+        left to right when the flip augmentation draws it (:meth:`flipped`)."""
         rec = self.bop[index]
         image, camera = letterbox(rec.load_rgb(), rec.camera, self.input_size)
         if self.augment is not None and self.augment.zoom_p > 0.0:
             image, camera = self._zoom(rec, image, camera, index)
+        if self.flipped(index):
+            image, camera = np.ascontiguousarray(image[:, ::-1]), camera.mirrored()
         return image, camera
+
+    def flipped(self, index: int) -> bool:
+        """Whether the flip augmentation flips sample ``index`` in the current epoch: drawn with
+        probability ``flip_p`` from its own generator, and never for an image that holds a labelled
+        object which is not its own mirror image (:attr:`~kosnet.objects.ObjectModel.mirror_symmetric_x`)."""
+        if self.augment is None or self.augment.flip_p <= 0.0:
+            return False
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, int(index), 2]))
+        if rng.random() >= self.augment.flip_p:
+            return False
+        present = {inst.obj_id for inst in self.bop[index].instances if inst.obj_id in self.obj_ids}
+        return all(self._mirror_symmetric(obj_id) for obj_id in present)
+
+    def _mirror_symmetric(self, obj_id: int) -> bool:
+        if obj_id not in self._mirror_cache:
+            self._mirror_cache[obj_id] = bool(self.bop.models[obj_id].mirror_symmetric_x)
+        return self._mirror_cache[obj_id]
 
     def _zoom(
         self, rec: ImageRecord, image: np.ndarray, camera: CameraIntrinsics, index: int
@@ -242,11 +267,12 @@ class BopKosDataset(Dataset):
             raise IndexError(index)
         rec = self.bop[index]
         image, camera = self.input_view(index)
+        mirrored = self.flipped(index)
         if self.augment is not None:
             image, _ = augment_image(image, self.rng(index), self.augment)
         blocks: dict[str, list[np.ndarray]] = {}
         for obj_id in self.obj_ids:
-            insts = self._instance_targets(rec, camera, obj_id)
+            insts = self._instance_targets(rec, camera, obj_id, mirrored)
             if self.arch == "dope":
                 maps = dope_targets(insts, self.out_hw, self.config)
             else:

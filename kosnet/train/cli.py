@@ -132,6 +132,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="LO,HI",
         help="the zoom augmentation's magnification range (default 1,2)",
     )
+    parser.add_argument(
+        "--flip-p",
+        type=float,
+        default=0.0,
+        metavar="P",
+        help="probability of the left-right flip augmentation, its poses mirrored (objects that are their "
+        "own mirror image only; default 0: off; docs/training.md)",
+    )
     parser.add_argument("--workers", type=int, default=0, metavar="W", help="DataLoader worker processes")
     parser.add_argument(
         "--checkpoint-every", type=int, default=500, metavar="N", help="steps between checkpoints"
@@ -178,13 +186,14 @@ def _pair(text: str, field: str, example: str) -> tuple[float, float]:
 
 def _augment(args: argparse.Namespace) -> Any:
     """The dataset's ``augment``: False (``--no-augment``), True (the paper's augmentations) or an
-    :class:`~kosnet.data.augment.AugmentConfig` with the ``--blur-sigma LO,HI`` range and the zoom
-    (``--zoom-p``, ``--zoom-range``)."""
+    :class:`~kosnet.data.augment.AugmentConfig` with the ``--blur-sigma LO,HI`` range, the zoom
+    (``--zoom-p``, ``--zoom-range``) and the flip (``--flip-p``)."""
     if args.no_augment:
         return False
     zoom_p = getattr(args, "zoom_p", 0.0) or 0.0
     zoom_range = getattr(args, "zoom_range", None)
-    if args.blur_sigma is None and zoom_p == 0.0 and zoom_range is None:
+    flip_p = getattr(args, "flip_p", 0.0) or 0.0
+    if args.blur_sigma is None and zoom_p == 0.0 and zoom_range is None and flip_p == 0.0:
         return True
     from kosnet.data.augment import AugmentConfig
 
@@ -198,6 +207,9 @@ def _augment(args: argparse.Namespace) -> Any:
     if not (isinstance(zoom_p, float) and 0.0 <= zoom_p <= 1.0):
         raise field_error(TrainConfigError, "zoom_p", "a probability in [0, 1]", zoom_p)
     settings["zoom_p"] = zoom_p
+    if not (isinstance(flip_p, float) and 0.0 <= flip_p <= 1.0):
+        raise field_error(TrainConfigError, "flip_p", "a probability in [0, 1]", flip_p)
+    settings["flip_p"] = flip_p
     if zoom_range is not None:
         settings["zoom_range"] = _pair(zoom_range, "zoom_range", "1,2")
     try:

@@ -168,3 +168,61 @@ def test_bad_zoom_settings_name_the_field():
         with pytest.raises(KosnetError) as err:
             AugmentConfig(**kwargs)
         assert err.value.field == field
+
+
+@pytest.mark.parametrize("arch", ["kosnet-kp2", "kosnet-kp7"])
+def test_flip_augmentation_mirrors_image_and_every_target(dataset_root, arch):
+    """The flipped sample's targets are the plain sample's, mirrored: maps flipped along the width, the
+    links' x components negated, KP7's +x and -x crossings swapped, azimuth bin k on n/2 - 1 - k and
+    in-plane-x bin k on n - 1 - k (the decoder's ``mirror_histograms``, derived independently)."""
+    from kosnet.data.augment import AugmentConfig
+
+    root, _ = dataset_root
+    plain = AugmentConfig(blur_p=0.0, noise_p=0.0, channel_swap_p=0.0)
+    flip = AugmentConfig(blur_p=0.0, noise_p=0.0, channel_swap_p=0.0, flip_p=1.0)
+    a = BopKosDataset(root, arch=arch, input_size=(64, 48), uncertainty="fd", augment=plain)
+    b = BopKosDataset(root, arch=arch, input_size=(64, 48), uncertainty="fd", augment=flip)
+    K = 7 if arch == "kosnet-kp7" else 2
+    perm = [0, 1, 3, 2, 4, 5, 6][:K]  # the keypoint each flipped keypoint was
+    for index in range(len(a)):
+        assert b.flipped(index) and not a.flipped(index)
+        sa, sb = a[index], b[index]
+        torch.testing.assert_close(sb["image"], sa["image"].flip(-1), rtol=0, atol=0)
+        assert b.input_view(index)[1] == a.input_view(index)[1].mirrored()
+        for key in ("circle", "elevation"):
+            torch.testing.assert_close(sb[key], sa[key].flip(-1), atol=1e-5, rtol=0)
+        n_az = sa["azimuth"].shape[0] // 2
+        n_ip = sa["inplane_x"].shape[0] // 2
+        bins = {"azimuth": (n_az // 2 - 1 - np.arange(n_az)) % n_az, "inplane_x": n_ip - 1 - np.arange(n_ip)}
+        for block in range(2):
+            kp = slice(block * K, (block + 1) * K)
+            expected = sa["keypoints"][kp][perm].flip(-1)
+            torch.testing.assert_close(sb["keypoints"][kp], expected, atol=1e-5, rtol=0)
+            n = 2 * (K - 1)
+            la = sa["links"][block * n : (block + 1) * n].reshape(K - 1, 2, *sa["links"].shape[1:])
+            lb = sb["links"][block * n : (block + 1) * n].reshape(K - 1, 2, *sb["links"].shape[1:])
+            la = la[[p - 1 for p in perm[1:]]].flip(-1)
+            torch.testing.assert_close(lb[:, 0], -la[:, 0], atol=1e-5, rtol=0)
+            torch.testing.assert_close(lb[:, 1], la[:, 1], atol=1e-5, rtol=0)
+            for key, mirror in bins.items():
+                m = len(mirror)
+                va, vb = sa[key][block * m : (block + 1) * m], sb[key][block * m : (block + 1) * m]
+                torch.testing.assert_close(vb, va[mirror].flip(-1), atol=1e-5, rtol=0)
+        assert float(sa["azimuth"].sum()) > 0  # the comparison above is not of empty maps
+
+
+def test_flip_augmentation_skips_images_with_an_unmirrored_object(dataset_root):
+    from kosnet.data.augment import AugmentConfig
+    from kosnet.errors import KosnetError
+
+    root, _ = dataset_root
+    half = AugmentConfig(blur_p=0.0, noise_p=0.0, channel_swap_p=0.0, flip_p=0.5)
+    ds = BopKosDataset(root, input_size=(64, 48), uncertainty="fd", augment=half, seed=1)
+    draws = [[ds.flipped(i) for i in range(len(ds))] for ds.epoch in range(12)]
+    assert 0 < sum(map(sum, draws)) < 12 * len(ds)  # drawn, about half the time
+    ds.epoch = 0
+    ds._mirror_cache[ds.obj_ids[0]] = False  # as for an object that is not its own mirror image
+    assert not any(ds.flipped(i) for i in range(len(ds)))
+    with pytest.raises(KosnetError) as err:
+        AugmentConfig(flip_p=1.5)
+    assert err.value.field == "augment.flip_p"

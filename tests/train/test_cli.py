@@ -217,8 +217,10 @@ def test_zoom_flags_reach_the_dataset_and_bad_values_are_one_line_errors(tmp_pat
     assert cli.run(_parse([*argv, *zoom])) == 0
     expected = AugmentConfig(blur_sigma_range=(0.1, 0.64), zoom_p=0.5, zoom_range=(1.2, 1.8))
     assert fake_dataset[-1]["augment"] == expected
+    assert cli.run(_parse([*argv, "--out", str(tmp_path / "f"), "--flip-p", "0.5"])) == 0
+    assert fake_dataset[-1]["augment"] == AugmentConfig(flip_p=0.5)
     for flag, bad, field in (("--zoom-p", "1.5", "zoom_p"), ("--zoom-range", "0.5,2", "zoom_range"),
-                             ("--zoom-range", "x", "zoom_range")):
+                             ("--zoom-range", "x", "zoom_range"), ("--flip-p", "-0.1", "flip_p")):
         assert cli.run(_parse([*argv, "--out", str(tmp_path / "bad"), flag, bad])) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and field in err, err
