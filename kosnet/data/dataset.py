@@ -154,7 +154,6 @@ class BopKosDataset(Dataset):
                     field="uncertainty",
                 )
         self.epoch = 0
-        self._mirror_cache: dict[int, bool] = {}
 
     def __len__(self) -> int:
         return len(self.bop)
@@ -212,30 +211,33 @@ class BopKosDataset(Dataset):
         """Sample ``index``'s network input before the colour augmentations, and its camera: the
         letterboxed image, or in the current epoch the zoom augmentation's crop when it draws one, flipped
         left to right when the flip augmentation draws it (:meth:`flipped`)."""
-        rec = self.bop[index]
-        image, camera = letterbox(rec.load_rgb(), rec.camera, self.input_size)
-        if self.augment is not None and self.augment.zoom_p > 0.0:
-            image, camera = self._zoom(rec, image, camera, index)
-        if self.flipped(index):
-            image, camera = np.ascontiguousarray(image[:, ::-1]), camera.mirrored()
+        image, camera, _ = self._input_view(self.bop[index], index)
         return image, camera
 
     def flipped(self, index: int) -> bool:
         """Whether the flip augmentation flips sample ``index`` in the current epoch: drawn with
         probability ``flip_p`` from its own generator, and never for an image that holds a labelled
         object which is not its own mirror image (:attr:`~kosnet.objects.ObjectModel.mirror_symmetric_x`)."""
+        return self._flips(self.bop[index], index)
+
+    def _input_view(self, rec: ImageRecord, index: int) -> tuple[np.ndarray, CameraIntrinsics, bool]:
+        """:meth:`input_view` of ``rec`` (sample ``index``), and whether it is flipped."""
+        image, camera = letterbox(rec.load_rgb(), rec.camera, self.input_size)
+        if self.augment is not None and self.augment.zoom_p > 0.0:
+            image, camera = self._zoom(rec, image, camera, index)
+        mirrored = self._flips(rec, index)
+        if mirrored:
+            image, camera = np.ascontiguousarray(image[:, ::-1]), camera.mirrored()
+        return image, camera, mirrored
+
+    def _flips(self, rec: ImageRecord, index: int) -> bool:
         if self.augment is None or self.augment.flip_p <= 0.0:
             return False
         rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch, int(index), 2]))
         if rng.random() >= self.augment.flip_p:
             return False
-        present = {inst.obj_id for inst in self.bop[index].instances if inst.obj_id in self.obj_ids}
-        return all(self._mirror_symmetric(obj_id) for obj_id in present)
-
-    def _mirror_symmetric(self, obj_id: int) -> bool:
-        if obj_id not in self._mirror_cache:
-            self._mirror_cache[obj_id] = bool(self.bop.models[obj_id].mirror_symmetric_x)
-        return self._mirror_cache[obj_id]
+        present = {inst.obj_id for inst in rec.instances if inst.obj_id in self.obj_ids}
+        return all(self.bop.models[obj_id].mirror_symmetric_x for obj_id in present)
 
     def _zoom(
         self, rec: ImageRecord, image: np.ndarray, camera: CameraIntrinsics, index: int
@@ -266,8 +268,7 @@ class BopKosDataset(Dataset):
         if not 0 <= index < len(self):
             raise IndexError(index)
         rec = self.bop[index]
-        image, camera = self.input_view(index)
-        mirrored = self.flipped(index)
+        image, camera, mirrored = self._input_view(rec, index)
         if self.augment is not None:
             image, _ = augment_image(image, self.rng(index), self.augment)
         blocks: dict[str, list[np.ndarray]] = {}

@@ -221,7 +221,8 @@ def test_flip_augmentation_skips_images_with_an_unmirrored_object(dataset_root):
     draws = [[ds.flipped(i) for i in range(len(ds))] for ds.epoch in range(12)]
     assert 0 < sum(map(sum, draws)) < 12 * len(ds)  # drawn, about half the time
     ds.epoch = 0
-    ds._mirror_cache[ds.obj_ids[0]] = False  # as for an object that is not its own mirror image
+    # as if it were not its own mirror image (the cached property's slot; the model is frozen)
+    ds.bop.models[ds.obj_ids[0]].__dict__["mirror_symmetric_x"] = False
     assert not any(ds.flipped(i) for i in range(len(ds)))
     with pytest.raises(KosnetError) as err:
         AugmentConfig(flip_p=1.5)
