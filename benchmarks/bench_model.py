@@ -16,6 +16,11 @@ matmul rate, and bf16 is at least 3x faster than fp32 for the network that runs 
 at 400x400 is reported as an ``info`` row beside the ``elementwise`` rows that explain it: its
 16-32-channel full-resolution layers are memory-bound, and an in-place ReLU over such a tensor is
 slower in bf16 than in fp32 on these CPUs, so its non-convolution work does not speed up.
+
+On a CPU that only emulates bf16 (no AVX512-BF16 / AMX: ``kosnet.model.precision.native_bf16``),
+bf16 runs 10-80x slower than fp32, and a paper-config bf16 pass at 400x400 would take minutes: there
+the bf16 rows are kept to the ``small`` config at 128x128, and an ``info`` row gives the bf16 matmul
+rate as a fraction of fp32's in place of the 3x target, which holds only where bf16 is native.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from collections.abc import Callable
 import torch
 
 from kosnet.model import build, count_flops, fold_batchnorm
+from kosnet.model.precision import native_bf16
 from kosnet.train.loss import belief_loss
 
 __all__ = ["run", "matmul_gflops"]
@@ -220,9 +226,11 @@ def run(quick: bool = False, *, cpu_time: bool = False) -> list[dict]:
     rows: list[dict] = []
     # The matmul rates are measured before and after the networks; ratios use the higher of the
     # two, so that a machine busy with other work at one moment does not flatter the networks.
+    native = native_bf16("cpu")
+    sizes = {"fp32": 2048, "bf16": 2048 if native else 512}  # an emulated 2048 matmul takes ~20 s
     rates = {
-        "fp32": [matmul_gflops(torch.float32, clock=clock)],
-        "bf16": [matmul_gflops(torch.bfloat16, clock=clock)],
+        "fp32": [matmul_gflops(torch.float32, sizes["fp32"], clock=clock)],
+        "bf16": [matmul_gflops(torch.bfloat16, sizes["bf16"], clock=clock)],
     }
     variants = [(p, cl) for p in ("fp32", "bf16") for cl in (False, True)]
     arch = "kosnet-kp2"
@@ -240,20 +248,28 @@ def run(quick: bool = False, *, cpu_time: bool = False) -> list[dict]:
         plan_train += [("small", 400, p, True, 8, 3) for p in ("fp32", "bf16")]
         plan_train += [("paper", 128, p, True, 8, 2) for p in ("fp32", "bf16")]
         plan_train += [("paper", 400, "bf16", True, 2, 2)]
+    def timed(config: str, size: int, precision: str) -> bool:
+        """Emulated bf16 is timed only where it takes seconds (the small config at 128x128)."""
+        return native or precision == "fp32" or (config == "small" and size == 128)
+
     for config, size, precision, cl, reps in plan_fwd:
-        rows.append(_forward(config, arch, size, precision, cl, reps, clock))
+        if timed(config, size, precision):
+            rows.append(_forward(config, arch, size, precision, cl, reps, clock))
     # The Predictor's network (batch norms folded) against the same network unfolded, in turn.
     plan_fold = [(128, "fp32")] if quick else [(s, p) for s in (128, 400) for p in ("fp32", "bf16")]
     for size, precision in plan_fold:
-        rows.append(_fold_ab("small", arch, size, precision, 30 if size == 128 else 8, clock))
+        if timed("small", size, precision):
+            rows.append(_fold_ab("small", arch, size, precision, 30 if size == 128 else 8, clock))
     for config, size, precision, cl, batch, reps in plan_train:
-        rows.append(_train(config, arch, size, precision, cl, batch, reps, clock))
+        if timed(config, size, precision):
+            rows.append(_train(config, arch, size, precision, cl, batch, reps, clock))
     if not quick:
         for precision, cl in (("fp32", False), ("bf16", True)):
-            rows.append(_forward("paper", "dope", 400, precision, cl, 2, clock))
+            if timed("paper", 400, precision):
+                rows.append(_forward("paper", "dope", 400, precision, cl, 2, clock))
     rows += _elementwise(20 if quick else 50, clock)
-    rates["fp32"].append(matmul_gflops(torch.float32, clock=clock))
-    rates["bf16"].append(matmul_gflops(torch.bfloat16, clock=clock))
+    rates["fp32"].append(matmul_gflops(torch.float32, sizes["fp32"], clock=clock))
+    rates["bf16"].append(matmul_gflops(torch.bfloat16, sizes["bf16"], clock=clock))
     fp32_rate, bf16_rate = max(rates["fp32"]), max(rates["bf16"])
     for precision in ("fp32", "bf16"):
         rows.insert(
@@ -261,7 +277,7 @@ def run(quick: bool = False, *, cpu_time: bool = False) -> list[dict]:
             {
                 "kind": "matmul",
                 "precision": precision,
-                "n": 2048,
+                "n": sizes[precision],
                 "gflops_per_s": max(rates[precision]),
                 "before_after": rates[precision],
             },
@@ -271,15 +287,25 @@ def run(quick: bool = False, *, cpu_time: bool = False) -> list[dict]:
             row["ratio_to_fp32_matmul"] = row["achieved_gflops_per_s"] / fp32_rate
             same = bf16_rate if row["precision"] == "bf16" else fp32_rate
             row["ratio_to_same_precision_matmul"] = row["achieved_gflops_per_s"] / same
-    rows += _targets(rows)
+    rows += _targets(rows, native=native, bf16_matmul_ratio=bf16_rate / fp32_rate)
     for row in rows:
+        row["native_bf16"] = native
         row["threads"] = torch.get_num_threads()
         row["clock"] = "cpu" if cpu_time else "wall"
     return rows
 
 
-def _targets(rows: list[dict]) -> list[dict]:
+def _targets(rows: list[dict], *, native: bool = True, bf16_matmul_ratio: float | None = None) -> list[dict]:
+    """The target rows; where bf16 is emulated (``native`` False) the 3x bf16 target is replaced by
+    an ``info`` row with the bf16 matmul rate as a fraction of fp32's."""
     out = []
+    if not native:
+        note = (
+            "bf16 is emulated on this CPU (no AVX512-BF16/AMX): bf16 matmul rate / fp32's; the 3x bf16 "
+            "target and the paper/400 bf16 rows are skipped, and --precision auto trains in fp32 here"
+        )
+        name = "bf16_emulated_matmul_vs_fp32"
+        out.append({"kind": "info", "name": name, "value": bf16_matmul_ratio, "note": note})
     fwd = [r for r in rows if r["kind"] == "forward" and r["arch"] == "kosnet-kp2"]
     for config in ("paper", "small"):
         at400 = [r for r in fwd if r["config"] == config and r["size"] == 400]
@@ -324,7 +350,7 @@ def _format(rows: list[dict]) -> str:
                 f"{'met' if r['met'] else 'NOT met'}"
             )
         elif r["kind"] == "info":
-            lines.append(f"info     {r['name']}: {r['value']:.2f} ({r['note']})")
+            lines.append(f"info     {r['name']}: {r['value']:.3g} ({r['note']})")
         elif r["kind"] == "fold":
             lines.append(
                 f"fold     {r['config']} {r['size']}px {r['precision']}: {r['unfolded_ms']:.2f} ms unfolded, "

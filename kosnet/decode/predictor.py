@@ -260,6 +260,10 @@ class Predictor:
 
         if precision not in ("bf16", "fp32"):
             raise field_error(WeightsError, "precision", "'bf16' or 'fp32'", precision)
+        if precision == "bf16":
+            from kosnet.model.precision import resolve_precision
+
+            resolve_precision(precision, "cpu")  # warns where bf16 is only emulated (far slower)
         self.path = resolve_weights(weights)
         self.weights_name = str(weights)
         self.model, self.meta = load_weights(self.path)

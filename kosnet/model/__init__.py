@@ -27,6 +27,9 @@ __all__ = [
     "save_weights",
     "load_weights",
     "read_weights_meta",
+    "PRECISIONS",
+    "native_bf16",
+    "resolve_precision",
 ]
 
 _LAZY = {
@@ -46,6 +49,9 @@ _LAZY = {
     "save_weights": "kosnet.model.weights",
     "load_weights": "kosnet.model.weights",
     "read_weights_meta": "kosnet.model.weights",
+    "PRECISIONS": "kosnet.model.config",
+    "native_bf16": "kosnet.model.precision",
+    "resolve_precision": "kosnet.model.precision",
 }
 
 

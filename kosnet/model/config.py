@@ -22,12 +22,17 @@ __all__ = [
     "keypoint_count",
     "head_channels",
     "STRIDE",
+    "PRECISIONS",
 ]
 
 STRIDE = 8
 """Output stride of every network here: maps are (H / 8, W / 8) for a (H, W) input."""
 
 ARCHS = ("kosnet-kp2", "kosnet-kp7", "dope")
+
+PRECISIONS = ("auto", "bf16", "fp32")
+"""Training precisions: ``auto`` (bf16 where the device runs it natively, else fp32; see
+``kosnet.model.precision``), ``bf16`` (autocast) or ``fp32``."""
 
 DOPE_BELIEFS = 9
 """DOPE belief maps per object: 8 cuboid corners (team-contracts order) then the centroid."""

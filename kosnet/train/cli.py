@@ -86,7 +86,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="weight of the centre-weighted angle cross-entropy beside the L2 (default 0: L2 only)",
     )
     parser.add_argument("--seed", type=int, default=0, metavar="S")
-    parser.add_argument("--precision", choices=PRECISIONS, default="bf16")
+    parser.add_argument(
+        "--precision",
+        choices=PRECISIONS,
+        default="auto",
+        help="autocast precision (default auto: bf16 where the device runs it natively, else fp32)",
+    )
     parser.add_argument("--no-channels-last", action="store_true", help="keep NCHW memory layout")
     parser.add_argument(
         "--init", default=None, metavar="WEIGHTS", help="start from trained weights (fine-tuning)"
@@ -341,6 +346,7 @@ def _run(args: argparse.Namespace) -> int:
         "out": str(result.out_dir),
         "step": result.step,
         "resumed_from": result.start_step,
+        "precision": result.precision,
         "metrics": result.metrics,
     }
     if args.json:
@@ -349,7 +355,8 @@ def _run(args: argparse.Namespace) -> int:
         loss = result.metrics.get("final_loss")
         loss_text = f", final loss {loss:.4g}" if loss is not None else ""
         print(
-            f"trained {config.arch}/{config.model_config} to step {result.step}{loss_text}: "
+            f"trained {config.arch}/{config.model_config} in {result.precision} to step {result.step}"
+            f"{loss_text}: "
             f"{result.out_dir}/model.safetensors"
         )
     return 0

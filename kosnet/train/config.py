@@ -8,11 +8,10 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from kosnet.errors import KosnetError, field_error
-from kosnet.model.config import ARCHS, CONFIGS
+from kosnet.model.config import ARCHS, CONFIGS, PRECISIONS
 
 __all__ = ["TrainConfig", "TrainConfigError", "PRECISIONS", "HEADS"]
 
-PRECISIONS = ("bf16", "fp32")
 HEADS = ("keypoints", "links", "circle", "elevation", "azimuth", "inplane_x", "beliefs", "affinities")
 
 
@@ -38,7 +37,10 @@ class TrainConfig:
             (``kosnet.train.loss.angle_cross_entropy``); 0 trains with the paper's L2 alone.
         seed: fixes the initial weights, the data order (a function of seed and epoch) and every
             sample's augmentation (a function of seed, epoch and sample index).
-        precision: ``"bf16"`` (autocast, weights and optimiser in fp32) or ``"fp32"``.
+        precision: ``"auto"`` (bf16 where the device runs it natively, else fp32: emulated bf16 is
+            far slower than fp32; ``kosnet.model.precision``), ``"bf16"`` (autocast, weights and
+            optimiser in fp32) or ``"fp32"``. ``train`` resolves ``auto`` before it starts (a resumed
+            run keeps its checkpoint's), and ``model.json`` records the precision used.
         channels_last: NHWC memory layout (faster bf16 convolutions on CPUs with AMX).
         num_workers: DataLoader worker processes.
         log_every: steps between log messages (``log.jsonl`` still gets every step).
@@ -62,7 +64,7 @@ class TrainConfig:
     loss_weights: dict[str, float] = field(default_factory=dict)
     angle_ce: float = 0.0
     seed: int = 0
-    precision: str = "bf16"
+    precision: str = "auto"
     channels_last: bool = True
     num_workers: int = 0
     log_every: int = 10

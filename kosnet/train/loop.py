@@ -16,7 +16,7 @@ import logging
 import math
 import random
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +27,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from kosnet.errors import DataError, KosnetError, field_error
 from kosnet.model.factory import build
+from kosnet.model.precision import resolve_precision
 from kosnet.model.weights import atomic_write, load_weights, save_weights
 from kosnet.train.checkpoint import get_rng_state, load_checkpoint, save_checkpoint, set_rng_state
 from kosnet.train.config import TrainConfig, TrainConfigError, positive_int
@@ -78,6 +79,7 @@ class TrainResult:
         metrics: the figures written to ``model.json``.
         model: the trained network (unwrapped from DDP), in train mode.
         rank: this process's DDP rank (0 in a single process; only rank 0 writes files).
+        precision: the precision it ran in, ``"bf16"`` or ``"fp32"`` (``auto`` resolved).
     """
 
     out_dir: Path
@@ -86,6 +88,7 @@ class TrainResult:
     metrics: dict[str, Any]
     model: nn.Module = field(repr=False)
     rank: int = 0
+    precision: str = "fp32"
 
 
 def _unwrap(model: nn.Module) -> nn.Module:
@@ -276,6 +279,9 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
     if info.is_main:
         _remove_leftovers(out)
     ckpt = load_checkpoint(ckpt_path) if ckpt_path.is_file() else None
+    saved_precision = ckpt["config"].get("precision") if ckpt is not None else None
+    precision = resolve_precision(config.precision, info.device, checkpoint=saved_precision)
+    config = replace(config, precision=precision)
     if ckpt is not None:
         _check_resume(config, ckpt["config"])
         model = build(config.arch, config.model_config, config.objects)
@@ -476,7 +482,13 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
     if info.distributed:
         torch.distributed.barrier()
     return TrainResult(
-        out_dir=out, step=step, start_step=start_step, metrics=metrics, model=model, rank=info.rank
+        out_dir=out,
+        step=step,
+        start_step=start_step,
+        metrics=metrics,
+        model=model,
+        rank=info.rank,
+        precision=config.precision,
     )
 
 

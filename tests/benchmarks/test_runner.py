@@ -89,6 +89,18 @@ def test_model_targets_hold_the_paper_config_to_3x_and_report_the_small_one():
     assert not {r["name"]: r for r in _targets(rows)}["paper_400_bf16_speedup_over_fp32"]["met"]
 
 
+def test_emulated_bf16_reports_its_matmul_ratio_instead_of_the_3x_target():
+    from benchmarks.bench_model import _targets
+
+    rows = [_fwd("paper", "fp32", 2000.0, 220.0), _fwd("small", "fp32", 100.0, 115.0)]  # no bf16 rows
+    out = {r["name"]: r for r in _targets(rows, native=False, bf16_matmul_ratio=0.012)}
+    emulated = out["bf16_emulated_matmul_vs_fp32"]
+    assert emulated["kind"] == "info" and emulated["value"] == 0.012 and "emulated" in emulated["note"]
+    assert "paper_400_bf16_speedup_over_fp32" not in out
+    assert out["paper_400_fp32_flop_rate_vs_fp32_matmul"]["kind"] == "target"
+    assert "bf16_emulated_matmul_vs_fp32" not in {r["name"] for r in _targets(rows)}  # native: no row
+
+
 def test_elementwise_rows_time_relu_in_both_precisions():
     from benchmarks.bench_model import _elementwise
 

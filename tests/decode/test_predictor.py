@@ -173,3 +173,16 @@ def test_shipped_kp7_network_carries_the_second_looks_that_won_on_validation():
     }
     assert Predictor("kosnet-kp7-small").zoom_config == ZoomConfig(**meta["zoom"])
     assert not Predictor("kosnet-small").zoom_config.enabled  # it did not help the KP2 network
+
+
+def test_bf16_where_it_is_emulated_warns(random_weights, monkeypatch, caplog):
+    import logging
+
+    from kosnet.model import precision as precision_mod
+
+    monkeypatch.setattr(precision_mod, "native_bf16", lambda device: False)
+    with caplog.at_level(logging.WARNING, logger="kosnet.model.precision"):
+        Predictor(random_weights, precision="fp32")
+        assert not caplog.records
+        predictor = Predictor(random_weights, precision="bf16")
+    assert predictor.precision == "bf16" and "emulated" in caplog.text

@@ -10,6 +10,7 @@ import types
 
 import pytest
 
+from kosnet.model.precision import native_bf16
 from kosnet.train import cli
 
 from .synthetic import SyntheticKosDataset
@@ -140,7 +141,8 @@ def test_init_supplies_arch_config_objects_and_size(tmp_path, fake_dataset, caps
     assert cli.run(_parse(second)) == 0
     call = fake_dataset[-1]
     assert call["arch"] == "kosnet-kp7" and call["objects"] == ("can",) and call["input_size"] == (32, 24)
-    assert "trained kosnet-kp7/small to step 1" in capsys.readouterr().out
+    used = "bf16" if native_bf16("cpu") else "fp32"  # no --precision: auto
+    assert f"trained kosnet-kp7/small in {used} to step 1" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize(

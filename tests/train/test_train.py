@@ -10,6 +10,7 @@ import torch
 from kosnet.errors import DataError
 from kosnet.model import load_weights
 from kosnet.train import TrainConfig, TrainConfigError, train
+from kosnet.train.checkpoint import load_checkpoint
 from kosnet.train.data import ResumableSampler, SeededSamples, sample_seed
 
 from .synthetic import SyntheticKosDataset
@@ -321,3 +322,25 @@ def test_rerun_recording_of_a_dope_run_holds_its_maps(tmp_path):
             assert "Image:buffer" in e[f"/sample/mug/{source}/{key}"]
     assert not any(k.startswith("/charts/") for k in e)  # DOPE has no histograms
     assert "/train/loss/beliefs" in e
+
+
+def test_auto_precision_is_resolved_and_recorded(tmp_path, monkeypatch):
+    from kosnet.model import precision as precision_mod
+
+    assert TrainConfig(steps=1).precision == "auto"  # the default
+    data = SyntheticKosDataset(4, (32, 32), "kosnet-kp2")
+    train(TrainConfig(steps=2, batch_size=2, checkpoint_every=1), data, tmp_path, progress=False)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    expected = "bf16" if precision_mod.native_bf16("cpu") else "fp32"
+    assert meta["train_config"]["precision"] == expected
+    assert load_checkpoint(tmp_path / "checkpoint.pt")["config"]["precision"] == expected
+    # Resumed with auto, the run keeps its checkpoint's precision whatever this machine would pick.
+    monkeypatch.setattr(precision_mod, "native_bf16", lambda device: expected == "fp32")
+    train(TrainConfig(steps=3, batch_size=2), data, tmp_path, progress=False)
+    meta = json.loads((tmp_path / "model.json").read_text())
+    assert meta["train_config"]["precision"] == expected and meta["metrics"]["steps"] == 3
+    # An explicit other precision is refused on resume, naming the field.
+    other = "fp32" if expected == "bf16" else "bf16"
+    with pytest.raises(TrainConfigError) as err:
+        train(TrainConfig(steps=4, batch_size=2, precision=other), data, tmp_path, progress=False)
+    assert err.value.field == "precision"
