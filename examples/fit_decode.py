@@ -169,8 +169,10 @@ class _RefineCache:
 
 
 def _zoom_label(z: Any) -> str:
-    """``1.4,1.8``, ``1.4,1.8,mirror`` or ``off``: the ``--zoom`` text of a ZoomConfig."""
-    return ",".join([*map(str, z.zooms), *(["mirror"] if z.mirror else [])]) or "off"
+    """``1.4,1.8``, ``1.4,1.8,mirror``, ``1.4,1.8,roll15`` or ``off``: the ``--zoom`` text of a ZoomConfig."""
+    rolls = sorted({abs(r) for r in z.rolls})
+    rolls_text = [f"roll{r:g}" for r in rolls]
+    return ",".join([*map(str, z.zooms), *(["mirror"] if z.mirror else []), *rolls_text]) or "off"
 
 
 def _score(result: Any) -> dict[str, float]:
@@ -281,14 +283,16 @@ def _run(args: argparse.Namespace) -> int:
             "radius_scale": round(scale, 5),
             **({"use_crossings": True, "crossing_temperature": crossing} if crossing > 0 else {}),
         },
-        "zoom": {**asdict(zoom), "zooms": list(zoom.zooms)} if zoom.enabled else None,
+        "zoom": (
+            {**asdict(zoom), "zooms": list(zoom.zooms), "rolls": list(zoom.rolls)} if zoom.enabled else None
+        ),
         "edge_refine": None if best_refine is None else {"enabled": True, "prior_weight": best_refine},
         "fit": {
             "weights": predictor.weights_name,
             "data": str(data),
             "images": at_zoom.images,
             "zoom": [
-                {"zooms": list(z.zooms), "mirror": z.mirror,
+                {"zooms": list(z.zooms), "mirror": z.mirror, "rolls": list(z.rolls),
                  "max_radius_px": z.max_radius_px if z.enabled else None, "auc": s}
                 for _, z, s, _ in zoom_rows
             ],

@@ -112,6 +112,7 @@ def _run(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             ax.imshow(look.crop)
             _circle(ax, look.detection.center_px, look.detection.radius_px, "orange")
             tag = f"x{z:.2f}" + (" mirrored" if look.mirrored else "")
+            tag += f" rolled {look.roll_deg:+g}" if look.roll_deg else ""
             line.append(f"{tag} r {look.in_image.radius_px:.2f}")
             middle = (np.array(look.crop.shape[1::-1]) - 1) / 2.0
             for k in truths.get(det.object, []):

@@ -88,10 +88,11 @@ def add_zoom_argument(p: Any) -> None:
     p.add_argument(
         "--zoom",
         default="auto",
-        metavar="auto|off|Z1,Z2[,mirror]",
-        help="second looks through crops magnified Z1, Z2, ... times around each detection, and with "
-        "'mirror' through the image flipped left to right too (mirror-symmetric objects) "
-        "(auto: the weights' sidecar setting; off: one look; docs/decoding.md)",
+        metavar="auto|off|Z1,Z2[,mirror][,rollA]",
+        help="second looks through crops magnified Z1, Z2, ... times around each detection, with "
+        "'mirror' through the image flipped left to right too (mirror-symmetric objects), and with "
+        "'rollA' through crops turned by -A and +A degrees (auto: the weights' sidecar setting; off: "
+        "one look; docs/decoding.md)",
     )
 
 

@@ -26,6 +26,7 @@ from kosnet.decode.zoom import (
     look_scales,
     mirror_histograms,
     pool_detections,
+    roll_histograms,
 )
 from kosnet.errors import DataError, KosnetError, RenderError, WeightsError, field_error
 from kosnet.geometry import CameraIntrinsics, gaussian_histogram, kos_from_pose
@@ -136,6 +137,9 @@ class Look:
         detection: what the network found in the crop, in ``crop_camera`` (no pose).
         mirrored: the crop was cut from the image flipped left to right (``ZoomConfig.mirror``);
             ``crop_from_image`` includes the flip, and ``detection``'s angles are the mirror image's.
+        roll_deg: the crop's camera was rolled by this angle about its optical axis
+            (``ZoomConfig.rolls``); ``crop_from_image`` includes the turn, and ``detection``'s in-plane
+            angle is the rolled camera's.
     """
 
     zoom: float
@@ -144,12 +148,16 @@ class Look:
     crop_from_image: np.ndarray
     detection: Detection
     mirrored: bool = False
+    roll_deg: float = 0.0
 
     @property
     def in_image(self) -> Detection:
         """The detection mapped back to the image's camera (:func:`kosnet.decode.zoom.crop_to_original`;
-        a mirrored look's histograms through :func:`kosnet.decode.zoom.mirror_histograms`)."""
+        a mirrored look's histograms through :func:`kosnet.decode.zoom.mirror_histograms`, a rolled
+        look's through :func:`kosnet.decode.zoom.roll_histograms`)."""
         det = crop_to_original(self.detection, self.crop_from_image)
+        if self.roll_deg:
+            det = roll_histograms(det, self.roll_deg)
         return mirror_histograms(det) if self.mirrored else det
 
 
@@ -423,7 +431,8 @@ class Predictor:
         the crop's centre (within half its radius, at least ``gate_cells``) is the look; a crop that
         shows none gives no look. With ``zoom_config.mirror``, crops of the image flipped left to right
         follow, at the first look's scale and then at each magnification, for the objects that are
-        mirror-symmetric (``ObjectModel.mirror_symmetric_x``).
+        mirror-symmetric (``ObjectModel.mirror_symmetric_x``). With ``zoom_config.rolls``, crops whose
+        camera is rolled by each angle follow, at the first look's scale and then at each magnification.
 
         Args:
             image: the (H, W, 3) uint8 image the detections came from.
@@ -441,20 +450,23 @@ class Predictor:
         if cfg.mirror:
             flip = image_mirror(camera.width)
             flipped, flipped_camera = np.ascontiguousarray(image[:, ::-1]), camera.mirrored()
-        jobs: list[tuple[int, float, np.ndarray, CameraIntrinsics, np.ndarray, bool]] = []
+        jobs: list[tuple[int, float, np.ndarray, CameraIntrinsics, np.ndarray, bool, float]] = []
         for i, det in enumerate(detections):
             zooms = look_scales(det.radius_px * scale, cfg)
             for z in zooms:
                 crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, size)
-                jobs.append((i, z, crop, crop_camera, A, False))
-            if not (cfg.mirror and self.object_model(det.object).mirror_symmetric_x):
-                continue
-            center = flip[:, :2] @ det.center_px + flip[:, 2]
-            for z in (1.0, *zooms):
-                crop, crop_camera, A = zoom_crop(flipped, flipped_camera, center, scale * z, size)
-                # crop_from_image = crop_from_flipped o flipped_from_image
-                A = np.column_stack([A[:, :2] @ flip[:, :2], A[:, :2] @ flip[:, 2] + A[:, 2]])
-                jobs.append((i, z, crop, crop_camera, A, True))
+                jobs.append((i, z, crop, crop_camera, A, False, 0.0))
+            if cfg.mirror and self.object_model(det.object).mirror_symmetric_x:
+                center = flip[:, :2] @ det.center_px + flip[:, 2]
+                for z in (1.0, *zooms):
+                    crop, crop_camera, A = zoom_crop(flipped, flipped_camera, center, scale * z, size)
+                    # crop_from_image = crop_from_flipped o flipped_from_image
+                    A = np.column_stack([A[:, :2] @ flip[:, :2], A[:, :2] @ flip[:, 2] + A[:, 2]])
+                    jobs.append((i, z, crop, crop_camera, A, True, 0.0))
+            for z in (1.0, *zooms) if cfg.rolls else ():
+                for roll in cfg.rolls:
+                    crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, size, roll)
+                    jobs.append((i, z, crop, crop_camera, A, False, roll))
         looks: list[list[Look]] = [[] for _ in detections]
         if not jobs:
             return looks
@@ -462,7 +474,7 @@ class Predictor:
         maps = [m for b in range(0, len(crops), 16) for m in self.run_maps(crops[b : b + 16])]
         middle = (np.array(size, dtype=np.float64) - 1.0) / 2.0
         gate_px = cfg.gate_cells * self.decode_config.stride
-        for (i, z, crop, crop_camera, A, mirrored), m in zip(jobs, maps, strict=True):
+        for (i, z, crop, crop_camera, A, mirrored, roll), m in zip(jobs, maps, strict=True):
             name = detections[i].object
             found = decode_kosnet(  # only the object nearest the crop's middle is decoded
                 m, self.objects, crop_camera, self.decode_config,
@@ -472,7 +484,7 @@ class Predictor:
                 continue
             (best,) = found
             if float(np.linalg.norm(best.center_px - middle)) <= max(0.5 * best.radius_px, gate_px):
-                looks[i].append(Look(z, crop, crop_camera, A, best, mirrored))
+                looks[i].append(Look(z, crop, crop_camera, A, best, mirrored, roll))
         return looks
 
     def _second_looks(

@@ -24,6 +24,14 @@ R' = F R S, t' = F t, so the viewpoint is v' = S v (azimuth' = 180 deg - azimuth
 unchanged) and the in-plane x direction is a' = -F a (inplane_x' = -inplane_x): the histograms map back
 by a permutation of their bins (:func:`mirror_histograms`), the pixels through u -> W - 1 - u
 (:func:`image_mirror`). The network's errors on the mirror image are partly its own, so the pool gains.
+
+Rolled looks (``ZoomConfig.rolls``): a crop turned about the detection is the view of a camera rolled
+about its optical axis, X' = Rz X (:func:`kosnet.data.crop.zoom_crop` ``roll_deg``). The viewpoint
+v = -R^T r is the same in both frames (R' = Rz R, r' = Rz r), so the azimuth and elevation histograms
+pool as they are; R_ray(Rz r) = Rz R_ray(r) Rz^T gives R_v' = Rz R_v, so inplane_x' = inplane_x + roll,
+and for a roll that is a multiple of the bin width the in-plane histogram maps back by a shift of its
+bins (:func:`roll_histograms`); the pixels map back through the crop's affine map. Rolls are not
+combined with the mirror: each rolled look is of the image itself.
 """
 
 from __future__ import annotations
@@ -46,6 +54,7 @@ __all__ = [
     "look_scales",
     "image_mirror",
     "mirror_histograms",
+    "roll_histograms",
 ]
 
 
@@ -68,6 +77,9 @@ class ZoomConfig:
             (``examples/fit_decode.py``), takes that back. Detections without looks are unchanged.
         mirror: also look at the image flipped left to right, at the first look's scale and at each of
             ``zooms``, for objects that are mirror-symmetric (module docstring); this doubles the looks.
+        rolls: camera rolls, in degrees, of further looks at the first look's scale and at each of
+            ``zooms`` (module docstring): each a nonzero multiple of the in-plane bin width (5 degrees
+            for the shipped networks) in (-180, 180). ``(-15, 15)`` triples the unmirrored looks.
     """
 
     zooms: tuple[float, ...] = ()
@@ -76,6 +88,7 @@ class ZoomConfig:
     gate_cells: float = 1.0
     hist_power: float = 1.0
     mirror: bool = False
+    rolls: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         try:
@@ -99,16 +112,31 @@ class ZoomConfig:
         object.__setattr__(self, "hist_power", float(p))
         if not isinstance(self.mirror, bool):
             raise field_error(KosnetError, "zoom.mirror", "true or false", self.mirror)
+        try:
+            if isinstance(self.rolls, (str, bytes)):
+                raise TypeError
+            rolls = tuple(float(r) for r in self.rolls)
+        except (TypeError, ValueError):
+            raise field_error(KosnetError, "zoom.rolls", "a list of angles in degrees", self.rolls) from None
+        for k, r in enumerate(rolls):
+            if not math.isfinite(r) or r == 0.0 or abs(r) >= 180.0:
+                expected = "a nonzero angle in (-180, 180) degrees"
+                raise field_error(KosnetError, f"zoom.rolls[{k}]", expected, r)
+        if len(set(rolls)) != len(rolls):
+            raise field_error(KosnetError, "zoom.rolls", "distinct angles", list(rolls))
+        object.__setattr__(self, "rolls", rolls)
 
     @property
     def enabled(self) -> bool:
-        return bool(self.zooms) or self.mirror
+        return bool(self.zooms) or self.mirror or bool(self.rolls)
 
 
 def parse_zoom(text: str, field: str = "zoom") -> ZoomConfig | None:
     """``"auto"`` -> None (the weights' sidecar setting), ``"off"`` -> no second looks,
     ``"1.4,1.8"`` -> those magnifications (with the other defaults), ``"1.4,1.8,mirror"`` -> those and
-    their mirror images (``ZoomConfig.mirror``), ``"mirror"`` -> the mirror image of the first look only.
+    their mirror images (``ZoomConfig.mirror``), ``"mirror"`` -> the mirror image of the first look only,
+    ``"1.4,1.8,roll15"`` -> those and looks rolled by -15 and +15 degrees (``ZoomConfig.rolls``; several
+    ``rollA`` tokens add each +-A).
 
     Raises:
         KosnetError: naming ``field`` for anything else.
@@ -120,16 +148,18 @@ def parse_zoom(text: str, field: str = "zoom") -> ZoomConfig | None:
         return ZoomConfig()
     parts = [v.strip() for v in value.split(",")]
     mirror = "mirror" in parts
+    expected = "auto, off or magnifications like 1.4,1.8 (and 'mirror', 'roll15')"
     try:
-        zooms = tuple(float(v) for v in parts if v != "mirror")
+        zooms = tuple(float(v) for v in parts if v != "mirror" and not v.startswith("roll"))
+        rolls = sorted({s * float(v[4:]) for v in parts if v.startswith("roll") for s in (-1.0, 1.0)})
     except ValueError:
-        raise field_error(
-            KosnetError, field, "auto, off or magnifications like 1.4,1.8 (and 'mirror')", text
-        ) from None
+        raise field_error(KosnetError, field, expected, text) from None
     try:
-        return ZoomConfig(zooms=zooms, mirror=mirror)
+        return ZoomConfig(zooms=zooms, mirror=mirror, rolls=tuple(rolls))
     except KosnetError as err:
-        raise field_error(KosnetError, field, "magnifications in (1, 8], like 1.4,1.8", text) from err
+        raise field_error(
+            KosnetError, field, "magnifications in (1, 8] and rolls in (0, 180), like 1.4,1.8,roll15", text
+        ) from err
 
 
 def look_scales(radius_input_px: float, config: ZoomConfig) -> list[float]:
@@ -199,6 +229,23 @@ def mirror_histograms(det: Detection) -> Detection:
         azimuth_hist=az[(n_az // 2 - 1 - np.arange(n_az)) % n_az].copy(),
         inplane_x_hist=ip[n_ip - 1 - np.arange(n_ip)].copy(),
     )
+
+
+def roll_histograms(det: Detection, roll_deg: float) -> Detection:
+    """``det``'s angle histograms, read in a camera rolled by ``roll_deg``
+    (:func:`kosnet.data.crop.zoom_crop`), as the unrolled camera sees them: the in-plane histogram's
+    bins shifted back by the roll (module docstring), the azimuth and elevation unchanged.
+
+    Raises:
+        KosnetError: a roll that is not a whole number of in-plane bins.
+    """
+    ip = np.asarray(det.inplane_x_hist)
+    width = 360.0 / ip.size
+    shift = round(float(roll_deg) / width)
+    if abs(shift * width - float(roll_deg)) > 1e-9:
+        expected = f"multiples of the {width:g}-degree in-plane bin"
+        raise field_error(KosnetError, "zoom.rolls", expected, roll_deg)
+    return replace(det, inplane_x_hist=np.roll(ip, -shift).copy())
 
 
 def _pool_hist(hists: Sequence[np.ndarray], field: str, power: float = 1.0) -> np.ndarray:

@@ -403,3 +403,160 @@ def test_mirrored_looks_are_mapped_back_and_skipped_for_asymmetric_objects(mug_s
     ]
     (looks,) = predictor.second_looks(image, cam, first.detections)
     assert [look.mirrored for look in looks] == [False]
+
+
+# ---- rolled looks ------------------------------------------------------------------------------------
+
+
+def _roll(deg):
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+@pytest.mark.parametrize(("scale", "roll"), [(0.6, 15.0), (1.0, -30.0), (1.7, 15.0), (2.2, 95.0)])
+def test_rolled_crop_camera_is_the_camera_rolled_about_its_axis(scale, roll):
+    """cv2.projectPoints in the crop's camera, rolled by Rz: where the affine map puts the image's points."""
+    cam = CameraIntrinsics(180.0, 184.0, 101.0, 73.0, 200, 150)  # fx != fy: the map is not a similarity
+    rng = np.random.default_rng(2)
+    pts = np.column_stack([rng.uniform(-0.3, 0.3, 20), rng.uniform(-0.2, 0.2, 20), rng.uniform(0.6, 1.5, 20)])
+    centre = np.array([120.3, 61.7])
+    _, crop_cam, A = zoom_crop(np.zeros((150, 200, 3), np.uint8), cam, centre, scale, (64, 48), roll)
+    rvec, _ = cv2.Rodrigues(_roll(roll))
+    seen, _ = cv2.projectPoints(pts, rvec, np.zeros(3), crop_cam.K, None)
+    expected = _project_cv2(pts, cam) @ A[:, :2].T + A[:, 2]
+    np.testing.assert_allclose(seen.reshape(-1, 2), expected, atol=1e-9)
+    np.testing.assert_allclose(A[:, :2] @ centre + A[:, 2], [31.5, 23.5], atol=1e-9)  # onto the middle
+    if scale >= 1.0:  # (shrunken crops scale by the rounded image size)
+        assert math.sqrt(abs(np.linalg.det(A[:, :2]))) == pytest.approx(scale, rel=1e-12)
+
+
+def test_rolled_crop_shows_image_content_at_the_mapped_pixel_and_no_roll_is_the_plain_crop():
+    cam = default_camera(160, 120, 150.0)
+    ys, xs = np.mgrid[0:120, 0:160]
+    p = np.array([97.0, 44.0])
+    blob = np.exp(-((xs - p[0]) ** 2 + (ys - p[1]) ** 2) / (2 * 3.0**2))
+    image = np.repeat((255 * blob)[..., None], 3, axis=2).astype(np.uint8)
+    for scale in (0.5, 2.0):
+        crop, _, A = zoom_crop(image, cam, np.array([90.0, 50.0]), scale, (64, 64), 40.0)
+        w = crop[..., 0].astype(np.float64)
+        cy, cx = np.mgrid[0:64, 0:64]
+        centroid = np.array([(w * cx).sum(), (w * cy).sum()]) / w.sum()
+        np.testing.assert_allclose(centroid, A[:, :2] @ p + A[:, 2], atol=0.15 * max(scale, 1.0))
+        plain = zoom_crop(image, cam, np.array([90.0, 50.0]), scale, (64, 64))
+        tiny = zoom_crop(image, cam, np.array([90.0, 50.0]), scale, (64, 64), 1e-9)
+        np.testing.assert_allclose(tiny[2], plain[2], atol=1e-6)
+        np.testing.assert_allclose(tiny[1].K, plain[1].K, atol=1e-6)
+    with pytest.raises(KosnetError) as err:
+        zoom_crop(image, cam, np.array([90.0, 50.0]), 1.0, (64, 64), math.nan)
+    assert err.value.field == "roll_deg"
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_rolled_look_keeps_the_viewpoint_and_turns_the_inplane_angle(seed):
+    from kosnet.decode.zoom import roll_histograms
+    from kosnet.geometry import gaussian_histogram
+    from kosnet.geometry.bins import circular_bins
+
+    mug = load_object("mug")
+    cam = CameraIntrinsics(300.0, 306.0, 160.0, 118.0, 320, 240)
+    T = random_pose_in_view(np.random.default_rng(seed), (0.5, 0.9))
+    truth = kos_from_pose(T, cam, mug)
+    for roll in (-30.0, 15.0):
+        _, crop_cam, A = zoom_crop(
+            np.zeros((240, 320, 3), np.uint8), cam, truth.center_px, 1.6, (128, 128), roll
+        )
+        Rz = np.eye(4)
+        Rz[:3, :3] = _roll(roll)
+        seen = kos_from_pose(Rz @ T, crop_cam, mug)  # what the rolled crop camera sees
+        assert _circ(seen.azimuth, truth.azimuth) < 1e-9 and abs(seen.elevation - truth.elevation) < 1e-9
+        assert _circ(seen.inplane_x, truth.inplane_x + math.radians(roll)) < 1e-9
+        centres = circular_bins(72)
+        ip = gaussian_histogram(centres, seen.inplane_x, math.radians(3.0))
+        det = Detection(
+            object="mug",
+            score=0.9,
+            center_px=seen.center_px,
+            center_cov_px2=np.eye(2),
+            radius_px=seen.radius_px,
+            radius_std_px=1.0,
+            elevation_hist=np.ones(36),
+            azimuth_hist=np.ones(72),
+            inplane_x_hist=ip,
+            north_px=seen.north_px,
+            north_cov_px2=np.eye(2),
+        )
+        back = roll_histograms(crop_to_original(det, A), roll)
+        np.testing.assert_allclose(back.center_px, truth.center_px, atol=1e-9)
+        np.testing.assert_allclose(back.north_px, truth.north_px, atol=1e-9)
+        assert back.radius_px == pytest.approx(truth.radius_px, rel=1e-12)
+        expected = gaussian_histogram(centres, truth.inplane_x, math.radians(3.0))
+        np.testing.assert_allclose(back.inplane_x_hist, expected, atol=1e-9)
+    with pytest.raises(KosnetError) as err:
+        roll_histograms(det, 12.0)  # not a whole number of 5-degree bins
+    assert err.value.field == "zoom.rolls"
+
+
+def test_parse_zoom_reads_rolls_and_bad_rolls_name_the_field():
+    from kosnet.decode.zoom import parse_zoom
+
+    cfg = parse_zoom("1.4,1.8,mirror,roll15")
+    assert cfg.zooms == (1.4, 1.8) and cfg.mirror and cfg.rolls == (-15.0, 15.0)
+    assert parse_zoom("roll15,roll30").rolls == (-30.0, -15.0, 15.0, 30.0) and parse_zoom("roll15").enabled
+    for bad in ("roll", "rollx", "roll0", "roll180"):
+        with pytest.raises(KosnetError) as err:
+            parse_zoom(bad, field="--zoom")
+        assert err.value.field == "--zoom"
+    for rolls, field in [
+        ((0.0,), "zoom.rolls[0]"),
+        ((15.0, math.nan), "zoom.rolls[1]"),
+        ((200.0,), "zoom.rolls[0]"),
+        ((15.0, 15.0), "zoom.rolls"),
+        ("15", "zoom.rolls"),
+    ]:
+        with pytest.raises(KosnetError) as err:
+            ZoomConfig(rolls=rolls)
+        assert err.value.field == field
+
+
+def test_rolled_looks_are_the_turned_crops_mapped_back(mug_scene):
+    from kosnet.decode.predictor import Predictor
+
+    image, cam, T = mug_scene
+    predictor = Predictor("kosnet-kp7-small", zoom=ZoomConfig(zooms=(1.5,), rolls=(-15.0, 15.0)))
+    first = Predictor("kosnet-kp7-small", zoom=ZoomConfig()).predict(image, cam, objects=["mug"]).view
+    (looks,) = predictor.second_looks(image, cam, first.detections)
+    assert [(look.zoom, look.roll_deg) for look in looks] == [
+        (1.5, 0.0),
+        (1.0, -15.0),
+        (1.0, 15.0),
+        (1.5, -15.0),
+        (1.5, 15.0),
+    ]
+    truth = kos_from_pose(T, cam, load_object("mug"))
+    scale = cam.letterboxed(128, 128)[1]
+    for look in looks[1:]:
+        crop, crop_cam, A = zoom_crop(
+            image, cam, first.detections[0].center_px, scale * look.zoom, (128, 128), look.roll_deg
+        )
+        np.testing.assert_array_equal(look.crop, crop)
+        np.testing.assert_allclose(look.crop_from_image, A)
+        back = look.in_image
+        np.testing.assert_allclose(
+            back.inplane_x_hist, np.roll(look.detection.inplane_x_hist, -round(look.roll_deg / 5))
+        )
+        np.testing.assert_allclose(back.azimuth_hist, look.detection.azimuth_hist)
+        assert np.linalg.norm(back.center_px - truth.center_px) < 4.0
+        assert back.radius_px == pytest.approx(truth.radius_px, rel=0.15)
+        # The network, shown the turned mug, reads the in-plane angle it reads unturned at that scale
+        # (raw, that is 15 degrees away: the turn is undone). Unmagnified, this small mug's in-plane
+        # angle is 35 degrees off in the first look already; magnified, it is within 5 of the truth.
+        peak = math.radians(2.5 + 5 * int(np.argmax(back.inplane_x_hist)))
+        unturned = first.detections[0] if look.zoom == 1.0 else looks[0].in_image
+        assert _circ(peak, math.radians(2.5 + 5 * int(np.argmax(unturned.inplane_x_hist)))) < math.radians(10)
+        raw = math.radians(2.5 + 5 * int(np.argmax(look.detection.inplane_x_hist)))
+        assert _circ(raw, peak + math.radians(look.roll_deg)) < 1e-9
+        if look.zoom > 1.0:
+            assert _circ(peak, truth.inplane_x) < math.radians(10)
+    (pooled,) = predictor.predict(image, cam, objects=["mug"]).view.detections
+    expected = pool_detections([first.detections[0], *(look.in_image for look in looks)], 1.0)
+    np.testing.assert_allclose(pooled.inplane_x_hist, expected.inplane_x_hist)

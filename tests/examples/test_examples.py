@@ -729,3 +729,12 @@ def test_edge_refine_refuses_bad_arguments(capsys, dope_weights):
         assert err.value.code == 2
     assert example.main(["--prior-weight", "-1"]) == 2
     assert "edge_refine.prior_weight" in capsys.readouterr().err
+
+
+def test_fit_decode_labels_each_zoom_as_the_zoom_flag_reads_it():
+    from kosnet.decode.zoom import parse_zoom
+
+    example = load_example("fit_decode")
+    for text in ("off", "1.4,1.8", "1.4,1.8,mirror", "1.4,roll15", "1.4,1.8,mirror,roll15,roll30", "mirror"):
+        label = example._zoom_label(parse_zoom(text))
+        assert label == text and parse_zoom(label) == parse_zoom(text)
