@@ -115,7 +115,8 @@ def targets(results: dict[str, list[dict]]) -> list[dict]:
                 "<= 5 ms",
                 r["median_update_ms"] <= 5,
             )
-            add(f"tracker growth ({motion}), 1000 frames", r["growth"], "<= 1.5x", r["growth"] <= 1.5)
+            over = f", {r['frames']} frames" if r.get("frames") else ""  # 300 with --quick, else 1000
+            add(f"tracker growth ({motion}){over}", r["growth"], "<= 1.5x", r["growth"] <= 1.5)
     return out
 
 

@@ -10,7 +10,7 @@ load from other processes hits all three alike; the histogram solve's process CP
 beside its wall time, since on a shared machine wall time includes other jobs' share of the cores.
 The tracking rows time ``Tracker.update`` over a two-camera sequence, each motion model alone: the
 median per-frame cost, and the ratio of the median over the last 100 frames to that
-over frames 50-150 of 1000 (the growth).
+over frames 50-150 of 1000 (300 with ``--quick``; the growth).
 
 The relinearisation rows (``--only relinearize``) run the constant-velocity tracker over 300 frames
 with several iSAM2 relinearisation settings (pose / velocity threshold, skip), in lockstep, and

@@ -16,8 +16,8 @@ def _results():
         ],
         "fusion": [
             {"name": "fuse_4_views", "histogram_ms": 11.2},
-            {"name": "track_random_walk", "median_update_ms": 4.2, "growth": 1.04},
-            {"name": "track_constant_velocity", "median_update_ms": 6.5, "growth": 1.05},
+            {"name": "track_random_walk", "median_update_ms": 4.2, "growth": 1.04, "frames": 300},
+            {"name": "track_constant_velocity", "median_update_ms": 6.5, "growth": 1.05, "frames": 1000},
             {"name": "track_relinearize", "median_update_cpu_ms": 5.0},
         ],
         "model": [
@@ -41,6 +41,7 @@ def test_targets_are_checked_from_the_rows():
     assert rows["tracker update (random_walk), median ms"]["met"]
     assert not rows["tracker update (constant_velocity), median ms"]["met"]
     assert rows["tracker growth (constant_velocity), 1000 frames"]["met"]
+    assert rows["tracker growth (random_walk), 300 frames"]["met"]  # the frames the row ran (--quick)
     assert not rows["paper_400_bf16_speedup_over_fp32"]["met"]
     assert "small_400_bf16_speedup_over_fp32" not in rows  # an info row, not a target
     assert not any("relinearize" in k for k in rows)  # sweep rows are not targets
