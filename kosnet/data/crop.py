@@ -59,13 +59,10 @@ def zoom_crop(
     c = np.asarray(center_px, dtype=np.float64).reshape(2)
     if roll != 0.0:
         return _rolled_crop(image, camera, c, s, (W, H), roll)
-    h0, w0 = image.shape[:2]
     src = image
     if s < 1.0:
-        new_w, new_h = max(1, round(w0 * s)), max(1, round(h0 * s))
-        src = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
-        sx, sy = new_w / w0, new_h / h0
-        pre = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5]])
+        src, pre = _area_shrink(image, s)
+        sx, sy = float(pre[0, 0]), float(pre[1, 1])
     else:
         sx = sy = s
         pre = np.array([[s, 0.0, 0.0], [0.0, s, 0.0]])
@@ -86,6 +83,16 @@ def zoom_crop(
     return crop, crop_camera, A
 
 
+def _area_shrink(image: np.ndarray, s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``image`` shrunk by about ``s`` < 1 with area averaging, and the 2x3 pixel map to it (the sizes
+    round, so the map's scales are the exact ratios; pixel centres stay centres)."""
+    h0, w0 = image.shape[:2]
+    new_w, new_h = max(1, round(w0 * s)), max(1, round(h0 * s))
+    src = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
+    sx, sy = new_w / w0, new_h / h0
+    return src, np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5]])
+
+
 def _rolled_crop(
     image: np.ndarray, camera: CameraIntrinsics, c: np.ndarray, s: float, size: tuple[int, int], roll: float
 ) -> tuple[np.ndarray, CameraIntrinsics, np.ndarray]:
@@ -93,18 +100,15 @@ def _rolled_crop(
     W, H = size
     src, src_camera, pre = image, camera, np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
     if s < 1.0:  # area-average first, then roll the shrunken image's camera at unit scale
-        h0, w0 = image.shape[:2]
-        new_w, new_h = max(1, round(w0 * s)), max(1, round(h0 * s))
-        src = cv2.resize(image, (new_w, new_h), interpolation=cv2.INTER_AREA)
-        sx, sy = new_w / w0, new_h / h0
-        pre = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5]])
+        src, pre = _area_shrink(image, s)
+        sx, sy = float(pre[0, 0]), float(pre[1, 1])
         src_camera = CameraIntrinsics(
             camera.fx * sx,
             camera.fy * sy,
             camera.cx * sx + pre[0, 2],
             camera.cy * sy + pre[1, 2],
-            new_w,
-            new_h,
+            src.shape[1],
+            src.shape[0],
         )
         c, s = pre[:, :2] @ c + pre[:, 2], 1.0
     th = math.radians(roll)
