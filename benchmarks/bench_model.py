@@ -18,9 +18,10 @@ at 400x400 is reported as an ``info`` row beside the ``elementwise`` rows that e
 slower in bf16 than in fp32 on these CPUs, so its non-convolution work does not speed up.
 
 On a CPU that only emulates bf16 (no AVX512-BF16 / AMX: ``kosnet.model.precision.native_bf16``),
-bf16 runs 10-80x slower than fp32, and a paper-config bf16 pass at 400x400 would take minutes: there
-the bf16 rows are kept to the ``small`` config at 128x128, and an ``info`` row gives the bf16 matmul
-rate as a fraction of fp32's in place of the 3x target, which holds only where bf16 is native.
+bf16 trains about 10x and multiplies about 100x slower than fp32, and a paper-config bf16 pass at
+400x400 would take minutes: there the bf16 rows are kept to the ``small`` config at 128x128, and an
+``info`` row gives the bf16 matmul rate as a fraction of fp32's in place of the 3x target, which holds
+only where bf16 is native.
 """
 
 from __future__ import annotations

@@ -463,7 +463,7 @@ class Predictor:
                     # crop_from_image = crop_from_flipped o flipped_from_image
                     A = np.column_stack([A[:, :2] @ flip[:, :2], A[:, :2] @ flip[:, 2] + A[:, 2]])
                     jobs.append((i, z, crop, crop_camera, A, True, 0.0))
-            for z in (1.0, *zooms) if cfg.rolls else ():
+            for z in (1.0, *zooms):
                 for roll in cfg.rolls:
                     crop, crop_camera, A = zoom_crop(image, camera, det.center_px, scale * z, size, roll)
                     jobs.append((i, z, crop, crop_camera, A, False, roll))

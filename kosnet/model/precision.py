@@ -2,9 +2,10 @@
 
 bf16 autocast pays only where the hardware multiplies bf16 natively: NVIDIA GPUs from Ampere on, and
 CPUs with AVX512-BF16 or AMX, where oneDNN runs bf16 convolutions. Elsewhere PyTorch emulates it, and
-emulated bf16 is far slower than fp32, not faster: on an AVX2-only AMD EPYC core a bf16 1024x1024
-matmul ran at 0.85 GFLOP/s against 69 for fp32, and a small-config KP7 training step at 128x128 at
-1.2 images/s against 14.5 (one thread; docs/training.md). ``auto`` picks bf16 only where it is native.
+emulated bf16 is far slower than fp32, not faster: on an AVX2-only AMD EPYC (2 cores),
+``python -m benchmarks.bench_model --quick`` timed a bf16 matmul at about 1% of fp32's rate and a
+small-config training step at 128x128 9-12x slower than in fp32 (docs/training.md). ``auto`` picks
+bf16 only where it is native.
 """
 
 from __future__ import annotations
