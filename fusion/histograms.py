@@ -183,7 +183,9 @@ class AngleTerm:
                 SchemaError, names[m], "finite, non-negative values, not all zero", H[m].tolist()
             )
         w = bins.width
-        density = H / (total[:, None] * w)
+        # Scaled by the peak first: a subnormal or overflowing sum must not turn into 0 or inf here.
+        H = H / H.max(axis=1, keepdims=True)
+        density = H / (H.sum(axis=1, keepdims=True) * w)
         log_p = np.log(np.maximum(density, floor / bins.span))
         Y = log_p if bins.circular else np.concatenate([log_p, log_p[:, ::-1]], axis=1)
         coef = _periodic_coefficients(Y, w)  # (M, K, 4)

@@ -41,7 +41,7 @@ import numpy as np
 from fusion.histograms import AngleTerm, AngleTermStack
 from fusion.kos_batch import kos_batch
 from fusion.lie import inverse_batch
-from kosnet.errors import KosnetError, field_error
+from kosnet.errors import KosnetError, check_real, field_error
 from kosnet.geometry.bins import ELEVATION_BINS, AngleBins, circular_bins, elevation_bins
 from kosnet.geometry.camera import CameraIntrinsics
 
@@ -88,16 +88,9 @@ class Calibration:
     inplane_x: float = 1.0
 
     def __post_init__(self) -> None:
-        if not (
-            isinstance(self.temperature, (int, float))
-            and math.isfinite(self.temperature)
-            and self.temperature > 0
-        ):
-            raise field_error(KosnetError, "calibration.temperature", "a finite number > 0", self.temperature)
+        check_real(KosnetError, "calibration.temperature", self.temperature, above=0.0)
         for name in ("center", "north", "radius", "elevation", "azimuth", "inplane_x"):
-            w = getattr(self, name)
-            if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
-                raise field_error(KosnetError, f"calibration.{name}", "a finite weight >= 0", w)
+            check_real(KosnetError, f"calibration.{name}", getattr(self, name), at_least=0.0)
 
     def row_scales(self) -> np.ndarray:
         """(8,) sqrt(weight / temperature) per residual row."""

@@ -36,7 +36,7 @@ from fusion.factors import weak_pose_prior
 from fusion.lie import exp_se3_batch, rot_z_batch
 from fusion.likelihood import Calibration, DetectionInput
 from fusion.problem import GaussianProblem, HistogramProblem, Problem
-from kosnet.errors import KosnetError, ObjectError, SchemaError, field_error
+from kosnet.errors import KosnetError, ObjectError, SchemaError, check_int, check_real, field_error
 from kosnet.geometry.se3 import rotation_angle
 from kosnet.objects import BUILTIN_OBJECTS, ObjectModel, load_object
 from kosnet.schema import YAW_BINS, FusedEstimate, View, ViewFit, parse_views
@@ -94,17 +94,23 @@ class FusionConfig:
     yaw_gauss_newton_steps: int = 1
 
     def __post_init__(self) -> None:
-        if not (0.0 <= self.outlier_prob < 1.0):
-            raise field_error(KosnetError, "outlier_prob", "a probability in [0, 1)", self.outlier_prob)
-        if int(self.refine_hypotheses) < 1:
-            raise field_error(KosnetError, "refine_hypotheses", "an integer >= 1", self.refine_hypotheses)
-        if int(self.max_iterations) < 1:
-            raise field_error(KosnetError, "max_iterations", "an integer >= 1", self.max_iterations)
-        # These become noise-model sigmas and a chi-square gate: NaN, 0 or inf would whiten to NaN.
-        for name in ("weak_prior_rot_rad", "weak_prior_m", "association_gate"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
-                raise field_error(KosnetError, name, "a finite number > 0", v)
+        if not isinstance(self.calibration, Calibration):
+            raise field_error(KosnetError, "calibration", "a Calibration", self.calibration)
+        check_real(KosnetError, "outlier_prob", self.outlier_prob, at_least=0.0, below=1.0)
+        check_int(KosnetError, "refine_hypotheses", self.refine_hypotheses, at_least=1)
+        check_int(KosnetError, "max_iterations", self.max_iterations, at_least=1)
+        check_int(KosnetError, "yaw_gauss_newton_steps", self.yaw_gauss_newton_steps, at_least=0)
+        # These become noise-model sigmas, fade widths and a chi-square gate: NaN, 0 or inf would
+        # whiten to NaN or cluster nothing.
+        for name in (
+            "singular_width_rad",
+            "distinct_rad",
+            "weak_prior_rot_rad",
+            "weak_prior_m",
+            "association_gate",
+            "association_floor_fraction",
+        ):
+            check_real(KosnetError, name, getattr(self, name), above=0.0)
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,10 @@ Per track, one ``gtsam.IncrementalFixedLagSmoother`` (iSAM2 with marginalisation
 
 Initialisation, lock-on and recovery:
 
-- a new instance (or one lost for longer than ``reinit_after_s``) starts from the frame's
-  multi-hypothesis MAP (:func:`fusion.multiview.solve_pose`) with a weak prior;
+- a new instance (or one lost: unseen for longer than ``reinit_after_s``) starts from the frame's
+  multi-hypothesis MAP (:func:`fusion.multiview.solve_pose`) with a weak prior; a lost track coasts
+  outside the smoother until then (its covariance grown in closed form, the rotation's capped) and is
+  matched, after the live tracks, to the nearest detection of its object that they leave;
 - when the frame's evidence at the prediction is poor (its robust excess NLL above
   ``switch_trigger_nats`` per detection), the frame's own MAP is computed; if moving the whole window
   by the same object-frame correction explains the window's evidence better by ``switch_margin_nats``
@@ -30,6 +32,7 @@ Initialisation, lock-on and recovery:
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections import deque
 from collections.abc import Mapping, Sequence
@@ -53,7 +56,7 @@ from fusion.multiview import (
     widen_yaw,
 )
 from fusion.problem import Problem
-from kosnet.errors import KosnetError, field_error
+from kosnet.errors import KosnetError, check_int, check_real, field_error
 from kosnet.geometry.se3 import log_se3
 from kosnet.objects import ObjectModel
 from kosnet.schema import YAW_BINS, FusedEstimate, ViewFit, parse_views
@@ -129,14 +132,18 @@ class TrackerConfig:
             "initial_velocity_m",
             "relinearize_threshold",
             "relinearize_velocity_threshold",
+            "association_gate",
+            "yaw_gaussian_below_rad",
         ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise field_error(KosnetError, f"tracker.{name}", "a finite number > 0", v)
-        for name in ("relinearize_skip", "reinit_after_frames"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise field_error(KosnetError, f"tracker.{name}", "an integer >= 1", v)
+            check_real(KosnetError, f"tracker.{name}", getattr(self, name), above=0.0)
+        for name in ("switch_trigger_nats", "switch_margin_nats"):
+            check_real(KosnetError, f"tracker.{name}", getattr(self, name), at_least=0.0)
+        if self.drop_after_s is not None:
+            check_real(KosnetError, "tracker.drop_after_s", self.drop_after_s, above=0.0)
+        for name in ("relinearize_skip", "reinit_after_frames", "yaw_window_frames"):
+            check_int(KosnetError, f"tracker.{name}", getattr(self, name), at_least=1)
+        if not isinstance(self.fusion, FusionConfig):
+            raise field_error(KosnetError, "tracker.fusion", "a FusionConfig", self.fusion)
 
 
 @dataclass
@@ -157,6 +164,22 @@ def _close(a: np.ndarray, b: np.ndarray, obj: ObjectModel) -> bool:
     )
 
 
+def _cap_rotation(cov: np.ndarray) -> np.ndarray:
+    """``cov`` (6, 6; rotation first) with the rotation block's variances capped at pi^2 / 3, that of
+    a uniform angle in (-pi, pi]: beyond it a Gaussian on the tangent space says nothing more. The
+    rotation rows are scaled by S = V diag(sqrt(capped / l)) V^T (the block's eigenvectors V and
+    eigenvalues l), which keeps the matrix positive semi-definite and its translation block as is."""
+    cap = math.pi**2 / 3.0
+    lam, vec = np.linalg.eigh(0.5 * (cov[:3, :3] + cov[:3, :3].T))
+    if lam.max() <= cap:
+        return cov
+    scale = np.sqrt(np.minimum(lam, cap) / np.maximum(lam, 1e-300))
+    S = np.eye(6)
+    S[:3, :3] = (vec * scale) @ vec.T
+    out = S @ cov @ S.T
+    return 0.5 * (out + out.T)
+
+
 def _x(k: int) -> int:
     return gtsam.symbol("x", k)
 
@@ -168,8 +191,10 @@ def _v(k: int) -> int:
 class _Track:
     """One instance's fixed-lag smoother and its window of evidence."""
 
-    def __init__(self, name: str, obj: ObjectModel, motion: str, lag_s: float, cfg: TrackerConfig) -> None:
-        self.name, self.obj, self.motion, self.lag_s, self.cfg = name, obj, motion, lag_s, cfg
+    def __init__(
+        self, name: str, cls: str, obj: ObjectModel, motion: str, lag_s: float, cfg: TrackerConfig
+    ) -> None:
+        self.name, self.cls, self.obj, self.motion, self.lag_s, self.cfg = name, cls, obj, motion, lag_s, cfg
         self.smoother: gtsam.IncrementalFixedLagSmoother | None = None
         self.window: deque[_Frame] = deque()
         self.k = -1
@@ -184,6 +209,8 @@ class _Track:
         self.restarts = 0
         self.broad = False
         self.refused: np.ndarray | None = None
+        # While lost, the track coasts from this anchor (state, covariances, time) outside the smoother.
+        self.anchor: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float] | None = None
 
     # ---- smoother plumbing ---------------------------------------------------------------------
 
@@ -265,8 +292,42 @@ class _Track:
         self.window.append(_Frame(self.k, t, problem))
         self.t_last = self.t_detected = t
         self.inconsistent, self.refused = 0, None
+        self.anchor = None
         self.restarts += 1
         self._read(self.k)
+
+    def lost(self, t: float) -> bool:
+        """Whether the track is lost at time t: unseen for longer than ``reinit_after_s`` (or its
+        smoother gave out while predicting). A lost track coasts, and restarts from its next detection."""
+        return self.anchor is not None or t - self.t_detected > self.cfg.reinit_after_s
+
+    def _coast(self, t: float) -> None:
+        """Predict to time t without the smoother: the motion model's mean from the anchor (the last
+        smoothed state) and its covariance grown in closed form, the rotation's capped at that of a
+        uniform angle. The smoother is left as it was; nothing it would add could be used, since the
+        next detection restarts the track, and a long enough prediction makes iSAM2's system
+        indeterminate (GTSAM raises)."""
+        if self.anchor is None:
+            cov_v = np.zeros((6, 6))
+            if self.motion == "constant_velocity":
+                try:
+                    cov_v = np.asarray(self.smoother.marginalCovariance(_v(self.k)))  # type: ignore[union-attr]
+                except (RuntimeError, IndexError):  # a smoother that gave out: the velocity prior's
+                    c = self.cfg
+                    cov_v = np.diag([c.initial_velocity_rot_rad**2] * 3 + [c.initial_velocity_m**2] * 3)
+            self.anchor = (self.X.copy(), self.V.copy(), self.cov.copy(), cov_v, self.t_last)
+        X0, V0, cov0, cov_v, t0 = self.anchor
+        T = t - t0
+        c = self.cfg
+        if self.motion == "constant_velocity":
+            self.X = X0 @ exp_se3_batch(T * V0)
+            q = np.array([c.accel_rot_rad**2] * 3 + [c.accel_m**2] * 3) * T**3 / 3.0
+            cov = cov0 + T**2 * (0.5 * (cov_v + cov_v.T)) + np.diag(q)
+        else:
+            self.X = X0
+            cov = cov0 + np.diag([c.random_walk_rot_rad**2] * 3 + [c.random_walk_m**2] * 3) * T
+        self.cov = floor_covariance(_cap_rotation(cov))
+        self.t_last = t
 
     def _rebuild(self, correction: np.ndarray, current: np.ndarray, current_v: np.ndarray) -> None:
         """Restart the smoother from the window: past states X_j <- X_j D, the newest state ``current``.
@@ -326,6 +387,9 @@ class _Track:
 
     def step(self, t: float, problem: Problem | None, position: np.ndarray | None) -> int:
         """Advance to time t with this frame's evidence (None: a prediction). Returns LM runs used."""
+        if problem is None and self.lost(t):
+            self._coast(t)
+            return 0
         dt = t - self.t_last
         X_pred, V_pred = self._predict(dt)
         runs = 0
@@ -365,7 +429,17 @@ class _Track:
                         return runs
             else:
                 self.inconsistent, self.refused = 0, None
-        self._append(t, problem, X_pred, V_pred, dt)
+        try:
+            self._append(t, problem, X_pred, V_pred, dt)
+        except RuntimeError:
+            # iSAM2 could not solve the grown system (an indeterminate linear system, after a long
+            # prediction): without evidence the track is lost and coasts; with it, it restarts here.
+            if problem is None:
+                self._coast(t)
+                return runs
+            sol = solve_pose(problem, position, self.cfg.fusion)
+            self.start(t, problem, sol.world_from_object)
+            return runs + sol.runs
         self.t_last = t
         if problem is not None:
             self.t_detected = t
@@ -374,13 +448,13 @@ class _Track:
     def _append(
         self, t: float, problem: Problem | None, X_init: np.ndarray, V_init: np.ndarray, dt: float
     ) -> None:
-        k0 = self.k
-        self.k += 1
+        k0, k1 = self.k, self.k + 1
         graph, values, stamps = gtsam.NonlinearFactorGraph(), gtsam.Values(), {}
-        self._motion(graph, k0, self.k, dt)
-        self._evidence(graph, self.k, problem, X_init)
-        self._insert(values, stamps, self.k, t, X_init, V_init)
-        self._update(graph, values, stamps)
+        self._motion(graph, k0, k1, dt)
+        self._evidence(graph, k1, problem, X_init)
+        self._insert(values, stamps, k1, t, X_init, V_init)
+        self._update(graph, values, stamps)  # raises before the track changes
+        self.k = k1
         self.window.append(_Frame(self.k, t, problem))
         self._trim(t)
         self._read(self.k)
@@ -409,7 +483,7 @@ class _Track:
             p /= p.sum()
             wrapped = (psi - psi[int(np.argmax(p))] + math.pi) % (2.0 * math.pi) - math.pi
             self.broad = float(p @ wrapped**2) > self.cfg.yaw_gaussian_below_rad**2
-        if self.broad and any(f.problem is not None for f in self.window):
+        if self.broad and self.anchor is None and any(f.problem is not None for f in self.window):
             est = self.smoother.calculateEstimate()  # type: ignore[union-attr]
             logp = np.zeros(YAW_BINS)
             used = 0
@@ -521,27 +595,47 @@ class Tracker:
         return {name: [(obj, cl) for cl in clusters] for name, (obj, clusters) in groups.items()}
 
     def _match(self, name: str, clusters: list[Any], t: float) -> dict[int, str]:
-        """Cluster index -> existing track name (Hungarian on gated Mahalanobis distances)."""
-        tracks = [tr for tr in self.tracks.values() if tr.obj.name == name]
-        if not tracks or not clusters:
-            return {}
-        cost = np.full((len(clusters), len(tracks)), 1e9)
-        for j, tr in enumerate(tracks):
-            dt = max(t - tr.t_last, 0.0)
-            R = tr.X[:3, :3]
-            growth = (self.config.random_walk_m**2 * dt + (0.25 * tr.obj.bounding_radius) ** 2) * np.eye(3)
-            S_tr = R @ tr.cov[3:, 3:] @ R.T + growth
-            pred = tr.X[:3, 3] + (R @ tr.V[3:] * dt if self.motion == "constant_velocity" else 0.0)
-            for i, (_, cl) in enumerate(clusters):
-                diff = cl.position - pred
-                d2 = float(diff @ np.linalg.solve(S_tr + cl.covariance, diff))
-                if d2 < self.config.association_gate:
-                    cost[i, j] = d2
-        rows, cols = linear_sum_assignment(cost)
-        return {int(r): tracks[c].name for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e9}
+        """Cluster index -> existing track name of object ``name`` (the detections' object key).
+
+        Live tracks first: the Hungarian method on gated Mahalanobis distances to their predicted
+        centres. Then lost tracks (:meth:`_Track.lost`), which restart from their next detection:
+        the clusters left over, nearest first, whatever the distance (the object may have been moved
+        while out of sight).
+        """
+        tracks = [tr for tr in self.tracks.values() if tr.cls == name]
+        live = [tr for tr in tracks if not tr.lost(t)]
+        lost = [tr for tr in tracks if tr.lost(t)]
+        out: dict[int, str] = {}
+        if live and clusters:
+            cost = np.full((len(clusters), len(live)), 1e9)
+            for j, tr in enumerate(live):
+                dt = max(t - tr.t_last, 0.0)
+                R = tr.X[:3, :3]
+                spread_m2 = self.config.random_walk_m**2 * dt + (0.25 * tr.obj.bounding_radius) ** 2
+                growth = spread_m2 * np.eye(3)
+                S_tr = R @ tr.cov[3:, 3:] @ R.T + growth
+                pred = tr.X[:3, 3] + (R @ tr.V[3:] * dt if self.motion == "constant_velocity" else 0.0)
+                for i, (_, cl) in enumerate(clusters):
+                    diff = cl.position - pred
+                    d2 = float(diff @ np.linalg.solve(S_tr + cl.covariance, diff))
+                    if d2 < self.config.association_gate:
+                        cost[i, j] = d2
+            rows, cols = linear_sum_assignment(cost)
+            out = {int(r): live[c].name for r, c in zip(rows, cols, strict=True) if cost[r, c] < 1e9}
+        free = [i for i in range(len(clusters)) if i not in out]
+        if lost and free:
+            dist = np.array(
+                [[np.linalg.norm(clusters[i][1].position - tr.X[:3, 3]) for tr in lost] for i in free]
+            )
+            rows, cols = linear_sum_assignment(dist)
+            out.update({free[r]: lost[c].name for r, c in zip(rows, cols, strict=True)})
+        return out
 
     def update(self, t: float, views: Any) -> dict[str, FusedEstimate]:
         """Advance to frame time ``t`` (seconds, increasing) with this frame's views.
+
+        The frame is validated whole before any track changes: a frame refused for bad input leaves
+        the tracker as it was, and the corrected frame can be given at the same time.
 
         Args:
             t: the frame time; must be later than the previous frame's.
@@ -554,16 +648,15 @@ class Tracker:
             KosnetError: a time that does not increase, or malformed views (naming the field).
         """
         t0 = time.perf_counter()
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(float(t)):
+        if isinstance(t, bool) or not isinstance(t, numbers.Real) or not math.isfinite(float(t)):
             raise field_error(KosnetError, "t", "a finite time in seconds", t)
         t = float(t)
         if self.t is not None and not t > self.t:
             raise field_error(KosnetError, "t", f"a time after the previous frame's {self.t!r}", t)
         parsed = parse_views(views)
         groups = self._clusters(parsed)
-        self.t = t
-        evidence: dict[str, tuple[Problem, list[int]]] = {}
-        before = {name: tr.updates for name, tr in self.tracks.items()}
+        # Every cluster's problem is built (and so validated) before any track moves.
+        plan: list[tuple[str, ObjectModel, Any, Problem, list[int], str | None]] = []
         for name, clusters in groups.items():
             matched = self._match(name, clusters, t)
             for i, (obj, cl) in enumerate(clusters):
@@ -576,22 +669,25 @@ class Tracker:
                     for m in cl.members
                 ]
                 problem = build_problem(items, obj, self.likelihood, self.config.fusion)
-                views_idx = [m.view for m in cl.members]
-                track_name = matched.get(i)
-                if track_name is None:
-                    track_name = self._new_name(name)
-                    track = _Track(track_name, obj, self.motion, self.lag_s, self.config)
+                plan.append((name, obj, cl, problem, [m.view for m in cl.members], matched.get(i)))
+        self.t = t
+        evidence: dict[str, tuple[Problem, list[int]]] = {}
+        before = {name: tr.updates for name, tr in self.tracks.items()}
+        for name, obj, cl, problem, views_idx, track_name in plan:
+            if track_name is None:
+                track_name = self._new_name(name)
+                track = _Track(track_name, name, obj, self.motion, self.lag_s, self.config)
+                sol = solve_pose(problem, cl.position, self.config.fusion)
+                track.start(t, problem, sol.world_from_object)
+                self.tracks[track_name] = track
+            else:
+                track = self.tracks[track_name]
+                if track.lost(t):
                     sol = solve_pose(problem, cl.position, self.config.fusion)
                     track.start(t, problem, sol.world_from_object)
-                    self.tracks[track_name] = track
                 else:
-                    track = self.tracks[track_name]
-                    if t - track.t_detected > self.config.reinit_after_s:
-                        sol = solve_pose(problem, cl.position, self.config.fusion)
-                        track.start(t, problem, sol.world_from_object)
-                    else:
-                        track.step(t, problem, cl.position)
-                evidence[track_name] = (problem, views_idx)
+                    track.step(t, problem, cl.position)
+            evidence[track_name] = (problem, views_idx)
         out: dict[str, FusedEstimate] = {}
         for name, track in list(self.tracks.items()):
             if name not in evidence:

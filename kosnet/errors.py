@@ -6,6 +6,8 @@ print them as one line.
 
 from __future__ import annotations
 
+import math
+import numbers
 from typing import Any
 
 __all__ = [
@@ -19,6 +21,8 @@ __all__ = [
     "WeightsError",
     "RenderError",
     "field_error",
+    "check_real",
+    "check_int",
 ]
 
 
@@ -75,3 +79,41 @@ def _short(value: Any, limit: int = 80) -> str:
 def field_error(cls: type[KosnetError], field: str, expected: str, found: Any) -> KosnetError:
     """Build ``cls`` with the project's standard message: ``field: expected X, found Y``."""
     return cls(f"{field}: expected {expected}, found {_short(found)}", field=field)
+
+
+def check_real(
+    cls: type[KosnetError],
+    field: str,
+    value: Any,
+    *,
+    above: float | None = None,
+    at_least: float | None = None,
+    below: float | None = None,
+) -> float:
+    """``value`` as a float if it is a finite real number (numpy scalars too, never a bool) within the
+    bounds given (``above`` and ``below`` exclusive, ``at_least`` inclusive); else ``cls`` naming
+    ``field``."""
+    bounds = [
+        f"{op} {bound:g}"
+        for op, bound in ((">", above), (">=", at_least), ("<", below))
+        if bound is not None
+    ]
+    expected = "a finite number" + (" " + " and ".join(bounds) if bounds else "")
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(float(value))
+    if ok:
+        x = float(value)
+        ok = (
+            (above is None or x > above)
+            and (at_least is None or x >= at_least)
+            and (below is None or x < below)
+        )
+    if not ok:
+        raise field_error(cls, field, expected, value)
+    return float(value)
+
+
+def check_int(cls: type[KosnetError], field: str, value: Any, *, at_least: int) -> int:
+    """``value`` as an int if it is an integer (numpy integers too, never a bool) >= ``at_least``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < at_least:
+        raise field_error(cls, field, f"an integer >= {at_least}", value)
+    return int(value)

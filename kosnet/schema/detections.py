@@ -130,6 +130,10 @@ class Detection:
     def __post_init__(self) -> None:
         put = object.__setattr__
         put(self, "object", as_str(self.object, "object"))
+        if "#" in self.object:
+            # "#" numbers the instances of fused estimates (mug, mug#2, ...): a class named mug#2
+            # would collide with the second mug.
+            raise field_error(SchemaError, "object", "an object name without '#'", self.object)
         put(self, "score", as_number(self.score, "score", lo=0.0, hi=1.0))
         put(self, "center_px", frozen(_pixels(self.center_px, "center_px")))
         put(self, "center_cov_px2", frozen(_pixel_cov(self.center_cov_px2, "center_cov_px2")))
@@ -165,6 +169,13 @@ class Detection:
             put(self, "north_cov_px2", frozen(_pixel_cov(self.north_cov_px2, "north_cov_px2")))
         if self.cam_from_object is not None:
             put(self, "cam_from_object", frozen(_validate_rigid(self.cam_from_object, "cam_from_object")))
+            if not self.cam_from_object[2, 3] > 0.0:
+                raise field_error(
+                    SchemaError,
+                    "cam_from_object",
+                    "the object in front of the camera (t_z > 0 m)",
+                    float(self.cam_from_object[2, 3]),
+                )
         if self.pose_covariance is not None:
             if self.cam_from_object is None:
                 raise field_error(

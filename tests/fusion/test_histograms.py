@@ -104,6 +104,17 @@ def test_invalid_histograms_raise_a_schema_error(hist, message):
         AngleTerm.from_histogram(hist, AZIMUTH_BINS, field="azimuth_hist")
 
 
+def test_a_histogram_of_subnormal_or_huge_values_is_normalised_like_any_other():
+    # Dividing by sum * width underflowed to 0 for a subnormal sum (inf densities, then an IndexError).
+    spike = np.zeros(72)
+    spike[10] = 1.0
+    reference = AngleTerm.from_histogram(spike, AZIMUTH_BINS)
+    for scale in (5e-324, 1e-310, 1e300):
+        term = AngleTerm.from_histogram(spike * scale, AZIMUTH_BINS)
+        np.testing.assert_allclose(term.coef, reference.coef, rtol=0, atol=1e-9)
+        assert term.peak_rad == pytest.approx(reference.peak_rad)
+
+
 @pytest.mark.parametrize("bins", [AZIMUTH_BINS, ELEVATION_BINS], ids=["circular", "elevation"])
 def test_batched_build_equals_one_at_a_time(rng, bins):
     hists = _histograms(bins, rng) + [np.ones(bins.count)]  # a flat one among them

@@ -242,6 +242,35 @@ def test_input_errors_name_the_field(mug):
         fuse(scene.views, likelihood="both")
 
 
+@pytest.mark.parametrize(
+    "setting, value",
+    [
+        ("outlier_prob", 1.0),
+        ("outlier_prob", float("nan")),
+        ("refine_hypotheses", 0),
+        ("max_iterations", 2.5),
+        ("yaw_gauss_newton_steps", -1),  # was a LinAlgError from deep inside
+        ("singular_width_rad", float("nan")),  # was an IndexError
+        ("distinct_rad", 0.0),
+        ("association_floor_fraction", float("nan")),  # silently split one mug into three
+        ("association_gate", True),
+        ("calibration", {"temperature": 2.0}),
+    ],
+)
+def test_fusion_settings_are_validated_by_name(setting, value):
+    with pytest.raises(KosnetError, match=f"^{setting}: expected"):
+        FusionConfig(**{setting: value})
+
+
+def test_calibration_settings_are_validated_by_name():
+    from fusion import Calibration
+
+    for name, value in (("temperature", True), ("temperature", 0.0), ("north", -1.0), ("azimuth", "1")):
+        with pytest.raises(KosnetError, match=f"^calibration.{name}: expected"):
+            Calibration(**{name: value})
+    assert Calibration(temperature=np.float32(2.0)).temperature == 2.0
+
+
 def test_custom_objects_and_noise_levels(mug):
     rng = np.random.default_rng(12)
     noise = NoiseLevels(center_px=0.5, radius_px=0.3, north_px=0.7, angle_rad=2 * DEG)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from fusion import Tracker, TrackerConfig, fuse
-from fusion.simulate import simulate_sequence, simulate_view
+from fusion.simulate import ring_cameras, simulate_sequence, simulate_view
+from fusion.tracking import _cap_rotation
 from kosnet.errors import KosnetError
 from kosnet.geometry.se3 import exp_se3, inverse, local, rotation_angle
 from kosnet.schema import parse_views, read_sequence
@@ -129,6 +130,113 @@ def test_long_loss_restarts_the_track_from_the_next_detection(mug):
     assert r < 8.0 and p < 0.01
 
 
+@pytest.mark.parametrize("motion", ["random_walk", "constant_velocity"])
+def test_a_long_occlusion_coasts_with_a_bounded_rotation_and_the_next_detection_restarts(mug, motion):
+    seq = simulate_sequence(mug, 6, np.random.default_rng(16), gap_frames=())
+    tracker = Tracker(motion=motion)
+    for frame in seq.frames[:5]:
+        tracker.update(frame["t"], frame["views"])
+    t, sigma_m = seq.frames[4]["t"], []
+    for _ in range(30 * 20):  # 20 s unseen at 30 Hz; iSAM2 gave out after 5.6 s of constant velocity
+        t += 1.0 / 30.0
+        est = tracker.update(t, [])["mug"]
+        sd = np.sqrt(np.diag(est.covariance))
+        assert np.all(np.isfinite(est.world_from_object)) and np.all(np.isfinite(sd))
+        assert np.all(sd[:3] <= math.pi / math.sqrt(3.0) + 1e-9)  # a uniform angle's spread at most
+        assert np.all(np.linalg.eigvalsh(est.covariance) > 0.0)
+        sigma_m.append(sd[3])
+    assert np.all(np.diff(sigma_m) >= -1e-12) and sigma_m[-1] > 3.0 * sigma_m[0]
+    track = tracker.tracks["mug"]
+    assert track.anchor is not None and track.updates <= 5 + 31  # the smoother stopped at ~1 s
+    out = tracker.update(t + 0.1, seq.frames[5]["views"])
+    assert list(out) == ["mug"] and track.restarts == 2 and track.anchor is None
+    r, p = _err(out["mug"].world_from_object, seq.truth[5]["mug"])
+    assert r < 8.0 and p < 0.01
+
+
+def test_a_smoother_that_gives_out_while_predicting_coasts_instead_of_raising(mug):
+    # reinit_after_s longer than the gap keeps the smoother predicting; after 5.6 s of constant
+    # velocity iSAM2 raises an indeterminate system (GTSAM 4.2), which the track takes as lost.
+    seq = simulate_sequence(mug, 6, np.random.default_rng(16), gap_frames=())
+    tracker = Tracker(motion="constant_velocity", config=TrackerConfig(reinit_after_s=100.0))
+    for frame in seq.frames[:5]:
+        tracker.update(frame["t"], frame["views"])
+    t = seq.frames[4]["t"]
+    for _ in range(30 * 8):
+        t += 1.0 / 30.0
+        est = tracker.update(t, [])["mug"]
+        assert np.all(np.isfinite(est.covariance))
+    track = tracker.tracks["mug"]
+    assert track.anchor is not None  # coasting, though unseen for less than reinit_after_s
+    tracker.update(t + 0.1, seq.frames[5]["views"])
+    assert track.restarts == 2 and track.anchor is None
+
+
+def test_a_lost_track_is_reacquired_where_its_object_reappears(mug):
+    rng = np.random.default_rng(17)
+    cams = ring_cameras(np.zeros(3), 2, rng, distance_m=(1.2, 1.3))
+    here, there = np.eye(4), np.eye(4)
+    there[:3, 3] = [0.4, 0.0, 0.0]  # moved 0.4 m while out of sight for 2 s (> reinit_after_s)
+    tracker, t = Tracker(), 0.0
+    for pose, frames in ((here, 10), (there, 10)):
+        for _ in range(frames):
+            out = tracker.update(t, [simulate_view(W, [(mug, pose)], rng) for W in cams])
+            t += 1.0 / 30.0
+        t += 2.0
+    assert list(out) == ["mug"] and tracker.tracks["mug"].restarts == 2
+    assert np.linalg.norm(out["mug"].world_from_object[:3, 3] - there[:3, 3]) < 0.01
+
+
+def test_tracks_match_by_the_detections_object_key_not_the_models_name(mug):
+    seq = simulate_sequence(mug, 8, np.random.default_rng(18), gap_frames=())
+    tracker = Tracker(objects={"cup": mug})
+    for frame in seq.frames:
+        views = [dict(v, detections=[dict(d, object="cup") for d in v["detections"]]) for v in frame["views"]]
+        out = tracker.update(frame["t"], views)
+    assert list(out) == ["cup"] and tracker.graph_size()["tracks"] == 1
+
+
+def test_a_refused_frame_leaves_the_tracker_unchanged_and_numpy_times_work(mug, can):
+    seq = simulate_sequence(
+        mug,
+        3,
+        np.random.default_rng(19),
+        gap_frames=(),
+        companions=((can, (0.2, 0.0, 0.0)),),
+        pose_prior=True,
+    )
+    tracker = Tracker(likelihood="gaussian")
+    tracker.update(np.float32(0.0), seq.frames[0]["views"])
+    updates = {name: tr.updates for name, tr in tracker.tracks.items()}
+    frame = seq.frames[1]
+    def without_can_prior(view):
+        dets = [dict(d, pose_covariance=None) if d["object"] == "can" else d for d in view["detections"]]
+        return dict(view, detections=dets)
+
+    broken = [without_can_prior(v) for v in frame["views"]]
+    with pytest.raises(KosnetError, match="pose_covariance"):
+        tracker.update(np.int64(1), broken)
+    assert tracker.t == 0.0 and {n: tr.updates for n, tr in tracker.tracks.items()} == updates
+    assert sorted(tracker.update(np.int64(1), frame["views"])) == ["can", "mug"]
+    for bad in (np.bool_(True), True, "1.5", np.float64("nan")):
+        with pytest.raises(KosnetError, match="t: expected a finite time"):
+            tracker.update(bad, [])
+
+
+def test_coasting_caps_the_rotation_block_and_keeps_the_covariance_positive():
+    rng = np.random.default_rng(20)
+    A = rng.normal(size=(6, 6))
+    cov = A @ A.T + np.diag([40.0, 9.0, 0.5, 0.1, 0.2, 0.3])
+    capped = _cap_rotation(cov)
+    cap = math.pi**2 / 3.0
+    assert np.allclose(capped[3:, 3:], cov[3:, 3:])
+    lam = np.linalg.eigvalsh(capped[:3, :3])
+    assert lam.max() <= cap * (1 + 1e-9) and np.all(np.linalg.eigvalsh(capped) > 0.0)
+    # Eigen-directions below the cap keep their variance; a small block is returned unchanged.
+    small = np.diag([0.1, 0.2, 0.3, 1.0, 1.0, 1.0])
+    assert np.array_equal(_cap_rotation(small), small)
+
+
 def test_gross_outlier_frames_are_refused_and_a_moved_object_is_reacquired(mug):
     rng = np.random.default_rng(7)
     seq = simulate_sequence(mug, 90, rng, gap_frames=())
@@ -201,6 +309,13 @@ def test_time_must_increase_and_views_are_validated(mug):
         ("reinit_after_frames", True),
         ("relinearize_threshold", 0.0),
         ("relinearize_velocity_threshold", float("nan")),
+        ("association_gate", float("nan")),
+        ("association_gate", -1.0),
+        ("yaw_window_frames", 0),
+        ("yaw_gaussian_below_rad", 0.0),
+        ("switch_margin_nats", float("inf")),
+        ("drop_after_s", -1.0),
+        ("fusion", {}),
     ):
         with pytest.raises(KosnetError, match=f"tracker.{name}"):
             TrackerConfig(**{name: value})

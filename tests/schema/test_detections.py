@@ -219,6 +219,7 @@ CASES = [
     (D + ("object",), 3, SchemaError, "detections[1].object"),
     (D + ("object",), "mu\ng", SchemaError, "detections[1].object"),
     (D + ("object",), DELETE, SchemaError, "detections[1].object"),
+    (D + ("object",), "mug#2", SchemaError, "detections[1].object"),  # '#' numbers fused instances
     (D + ("score",), 1.5, SchemaError, "detections[1].score"),
     (D + ("score",), -0.1, SchemaError, "detections[1].score"),
     (D + ("score",), "0.9", SchemaError, "detections[1].score"),
@@ -278,6 +279,8 @@ CASES = [
     (D + ("cam_from_object", 2, 3), NAN, SchemaError, "detections[1].cam_from_object[2][3]"),
     (D + ("cam_from_object",), DELETE, SchemaError, "detections[1].cam_from_object"),
     (D + ("cam_from_object", 0, 0), 1e300, PoseError, "detections[1].cam_from_object"),
+    (D + ("cam_from_object", 2, 3), -0.7, SchemaError, "detections[1].cam_from_object"),  # behind
+    (D + ("cam_from_object", 2, 3), 0.0, SchemaError, "detections[1].cam_from_object"),
     (D + ("pose_covariance",), np.eye(5).tolist(), SchemaError, "detections[1].pose_covariance"),
     (D + ("pose_covariance",), (-np.eye(6)).tolist(), SchemaError, "detections[1].pose_covariance"),
     (D + ("pose_covariance",), np.ones((6, 6)).tolist(), SchemaError, "detections[1].pose_covariance"),
