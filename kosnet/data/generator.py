@@ -17,7 +17,8 @@ uninterrupted one. Scenes are split across machines by ``scene_id % num_shards =
 
 Workers. ``workers > 1`` renders scenes in a ``spawn`` process pool; each worker has its own GL context
 and runs llvmpipe single-threaded (``LP_NUM_THREADS=1``, and one BLAS thread), set in the workers'
-environment before moderngl loads.
+environment before moderngl loads. A worker that dies fails the render with a ``RenderError``
+(``concurrent.futures`` notices; ``multiprocessing.Pool`` would replace it and wait for ever).
 """
 
 from __future__ import annotations
@@ -32,6 +33,8 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,7 +53,7 @@ from kosnet.data.bop import DEPTH_SCALE_MM, write_scene
 from kosnet.data.bop_models import write_models
 from kosnet.data.randomize import RandomizationRanges
 from kosnet.data.synth import SceneSettings, nominal_camera, render_scene_images
-from kosnet.errors import DataError, KosnetError, field_error
+from kosnet.errors import DataError, KosnetError, RenderError, field_error
 from kosnet.uncertainty import DEFAULT_SSAA
 
 __all__ = [
@@ -263,8 +266,13 @@ def _timed(config: RenderConfig, scene_id: int) -> tuple[int, float]:
     return n, time.perf_counter() - t0
 
 
-def _worker_task(job: tuple[RenderConfig, int]) -> tuple[int, float]:
-    return _timed(*job)
+def _stop(pool: ProcessPoolExecutor) -> None:
+    """Cancel what has not started and end the workers now (Ctrl-C, an error): each scene is written
+    to a temporary folder and renamed into place, so a scene cut short leaves nothing behind."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # shutdown forgets them
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
 
 
 @contextlib.contextmanager
@@ -470,19 +478,32 @@ def render_dataset(
                 rendered, images, busy = rendered + (n > 0), images + n, busy + dt
                 bar.update(config.images_per_scene)
         else:
-            ctx = multiprocessing.get_context("spawn")
-            with _worker_environment():
-                pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init)
+            # A process pool that notices a dead worker (killed, out of memory, a crash in the GL
+            # driver, or a script without a __main__ guard) and fails, where multiprocessing.Pool
+            # would start a new worker and wait for ever.
+            pool = ProcessPoolExecutor(
+                min(workers, len(todo)),
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_worker_init,
+            )
             try:
-                for n, dt in pool.imap_unordered(_worker_task, [(config, s) for s in todo]):
+                with _worker_environment():  # the workers start at the first submissions
+                    futures = [pool.submit(_timed, config, s) for s in todo]
+                for future in as_completed(futures):
+                    n, dt = future.result()
                     rendered, images, busy = rendered + (n > 0), images + n, busy + dt
                     bar.update(config.images_per_scene)
-                pool.close()
+            except BrokenProcessPool:
+                raise RenderError(
+                    "render workers: a worker process died (killed, out of memory, or a crash in the "
+                    "GL driver; a script that calls render_dataset with workers > 1 must do so under "
+                    "`if __name__ == \"__main__\":`). The scenes finished are kept: run again to resume"
+                ) from None
             except BaseException:
-                pool.terminate()
+                _stop(pool)
                 raise
             finally:
-                pool.join()
+                pool.shutdown(wait=True, cancel_futures=True)
     finally:
         bar.close()
     return RenderSummary(

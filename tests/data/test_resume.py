@@ -99,6 +99,26 @@ def test_shards_and_worker_pool_give_the_same_bytes(reference, tmp_path):
     _assert_same(reference, out)
 
 
+def test_a_dead_worker_fails_the_render_with_a_clear_error_instead_of_hanging(tmp_path):
+    # A script without a __main__ guard: each spawned worker imports it again and dies while
+    # bootstrapping. multiprocessing.Pool replaced them for ever; the render must fail and say why.
+    out = tmp_path / "data"
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        "from kosnet.data.generator import RenderConfig, render_dataset\n"
+        f"render_dataset(RenderConfig(out={str(out)!r}, objects=('mug',), scenes=2, images_per_scene=1,"
+        " resolution=(64, 64)), workers=2, progress=False)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=240, cwd=tmp_path
+    )
+    assert proc.returncode != 0
+    assert "RenderError: render workers: a worker process died" in proc.stderr
+    assert 'if __name__ == "__main__"' in proc.stderr
+    leftovers = [p.name for p in (out / "train").iterdir()] if (out / "train").exists() else []
+    assert not [n for n in leftovers if ".tmp" in n], leftovers  # no half-written scene folders
+
+
 def test_bad_arguments_fail_with_one_line(tmp_path):
     proc = subprocess.run(
         [
