@@ -6,25 +6,30 @@ so ``kosnet --help`` stays fast and ``kosnet fuse`` never imports torch.
 
 Errors: any :class:`~kosnet.errors.KosnetError` (bad input), bad arguments (argparse) or ``OSError``
 becomes a one-line ``kosnet <cmd>: error: ...`` on stderr and exit status 2; Ctrl-C exits with 130.
-Any other exception is a bug: one line ``kosnet <cmd>: internal error: ...`` and exit status 1 (with
-``--verbose`` the traceback is logged too). Messages are folded onto one line, whatever the library
+SIGTERM (``kill``, ``timeout``, a job scheduler) is handled like Ctrl-C, so the same clean-up runs
+(temporary files removed, worker processes ended), and exits with 143. Any other exception is a
+bug: one line ``kosnet <cmd>: internal error: ...`` and exit status 1 (with ``--verbose`` the
+traceback is logged too). Messages are folded onto one line, whatever the library
 text that they quote (torch, trimesh) looks like.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import os
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+from collections.abc import Iterator, Sequence
 from typing import NoReturn
 
 from kosnet import __version__
 from kosnet.errors import KosnetError
 
-__all__ = ["main", "build_parser", "one_line"]
+__all__ = ["main", "build_parser", "one_line", "Terminated"]
 
 # name -> (module, one-line help)
 _COMMANDS: dict[str, tuple[str, str]] = {
@@ -79,8 +84,34 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the main thread is, so that every ``except BaseException`` clean-up and
+    ``finally`` on the way out runs as for Ctrl-C."""
+
+
+def _raise_terminated(signum: int, frame: object) -> NoReturn:
+    raise Terminated
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``kosnet`` console script. Returns the exit status."""
+    with _sigterm_as_interrupt():
+        return _main(argv)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     command = next((a for a in args_list if a in _COMMANDS), None)
     try:
@@ -108,6 +139,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = f"kosnet {command or ''}: error: {err.strerror or err}: {err.filename or ''}".rstrip(": ")
         print(one_line(text), file=sys.stderr)
         return 2
+    except Terminated:
+        print(f"kosnet {command or ''}: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print(f"kosnet {command or ''}: interrupted", file=sys.stderr)
         return 130

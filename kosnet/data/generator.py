@@ -254,10 +254,28 @@ def render_scene(config: RenderConfig, scene_id: int) -> int:
     return len(images)
 
 
-def _worker_init() -> None:
+def _worker_init(parent_pid: int | None = None) -> None:
     if "moderngl" in sys.modules:  # pragma: no cover - spawn workers start clean
         _log.warning("render worker: moderngl was loaded before LP_NUM_THREADS could be set")
     os.environ.update(WORKER_ENV)
+    if parent_pid is not None:
+        _die_with_parent(parent_pid)
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """On Linux, have the kernel end this worker when the process that started it dies, even by
+    SIGKILL: an orphaned worker would otherwise wait on its queue for ever, holding its memory (its
+    scene, cut short, is a temporary folder that the next run removes)."""
+    if not sys.platform.startswith("linux"):  # pragma: no cover - other systems keep their orphans
+        return
+    import ctypes
+    import signal
+
+    with contextlib.suppress(OSError, AttributeError):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        if os.getppid() != parent_pid:  # the parent died before the call: it would never fire
+            os._exit(1)
 
 
 def _timed(config: RenderConfig, scene_id: int) -> tuple[int, float]:
@@ -485,6 +503,7 @@ def render_dataset(
                 min(workers, len(todo)),
                 mp_context=multiprocessing.get_context("spawn"),
                 initializer=_worker_init,
+                initargs=(os.getpid(),),
             )
             try:
                 with _worker_environment():  # the workers start at the first submissions

@@ -285,17 +285,19 @@ def data_seeds(root: str, split: str | None, augment_seed: int) -> dict[str, Any
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``kosnet train``; returns the exit status (0 ok, 2 bad input, 130 interrupted)."""
+    """Run ``kosnet train``; returns the exit status (0 ok, 2 bad input, 130 interrupted, 143
+    terminated: after SIGTERM, as after Ctrl-C, the loop has written a checkpoint to resume from)."""
+    from kosnet.cli.main import Terminated, one_line
+
     try:
         return _run(args)
     except KosnetError as exc:
-        from kosnet.cli.main import one_line
-
         print(one_line(f"kosnet train: error: {exc}"), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("kosnet train: interrupted; run the same command again to resume", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        stopped = "terminated" if isinstance(exc, Terminated) else "interrupted"
+        print(f"kosnet train: {stopped}; run the same command again to resume", file=sys.stderr)
+        return 143 if isinstance(exc, Terminated) else 130
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -119,6 +119,54 @@ def test_a_dead_worker_fails_the_render_with_a_clear_error_instead_of_hanging(tm
     assert not [n for n in leftovers if ".tmp" in n], leftovers  # no half-written scene folders
 
 
+def _children(pid: int) -> list[int]:
+    """The processes whose parent is ``pid`` (Linux /proc)."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize(
+    "sig, status, message", [(signal.SIGTERM, 143, "terminated"), (signal.SIGKILL, -9, None)]
+)
+def test_a_stopped_render_leaves_no_worker_behind(tmp_path, sig, status, message):
+    # SIGTERM runs the same clean-up as Ctrl-C; after a SIGKILL the kernel ends the workers
+    # (PR_SET_PDEATHSIG), which would otherwise wait on their queue for ever.
+    cmd = [sys.executable, "-m", "kosnet", "render", "--out", str(tmp_path / "d"), "--objects", "mug"]
+    cmd += ["--scenes", "200", "--images-per-scene", "2", "--resolution", "64x64", "--workers", "2"]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and not list((tmp_path / "d").glob("train/000000")):
+        time.sleep(0.2)
+    workers = [c for c in _children(proc.pid) if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text()]
+    assert len(workers) == 2, workers
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == status
+    if message:
+        assert err.strip().endswith(f"kosnet render: {message}"), err
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(_alive(w) for w in workers):
+        time.sleep(0.1)
+    assert not any(_alive(w) for w in workers)
+
+
 def test_bad_arguments_fail_with_one_line(tmp_path):
     proc = subprocess.run(
         [

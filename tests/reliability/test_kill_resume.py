@@ -145,3 +145,25 @@ def test_sigkill_at_random_points_then_resume_matches_an_uninterrupted_run(tmp_p
     assert [r["step"] for r in log_out] == list(range(1, STEPS + 1)), "every step logged exactly once"
     assert np.allclose([r["loss"] for r in log_out], [r["loss"] for r in log_ref], rtol=1e-5, atol=1e-6)
     assert leftovers(out) == [], "the resumed run removed the temporary files of the killed ones"
+
+
+def test_sigterm_checkpoints_the_step_reached_and_the_run_resumes_to_the_same_end(tmp_path, tiny_dataset):
+    # A scheduler's pre-emption sends SIGTERM: the run must save where it is (not only the last
+    # periodic checkpoint), say so, exit with 143, and resume.
+    out = tmp_path / "terminated"
+    proc = _train(tiny_dataset, out)
+    deadline = time.monotonic() + 120
+    while proc.poll() is None and _logged_steps(out) < 3 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 143, stderr
+    assert stderr.strip().endswith("kosnet train: terminated; run the same command again to resume")
+    saved = load_checkpoint(out / "checkpoint.pt")["step"]
+    assert saved == _logged_steps(out) >= 3  # the step reached, whatever the checkpoint interval
+    assert leftovers(out) == []
+    proc = _train(tiny_dataset, out)
+    stdout, stderr = proc.communicate(timeout=240)
+    assert proc.returncode == 0, stderr
+    summary = json.loads(stdout)
+    assert summary["step"] == STEPS and summary["resumed_from"] == saved

@@ -58,7 +58,7 @@ AUDITED_WRITES = {
         "_train",
         "open",
     ): "log.jsonl, append-only: a torn last line is dropped on resume",
-    ("kosnet/cli/main.py", "main", "open"): "os.devnull after a broken pipe",
+    ("kosnet/cli/main.py", "_main", "open"): "os.devnull after a broken pipe",
 }
 _WRITERS = {"write_text", "write_bytes", "imwrite", "savefig", "save", "savez", "savez_compressed", "tofile"}
 
