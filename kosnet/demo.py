@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from kosnet.errors import KosnetError, check_seed
 from kosnet.geometry import CameraIntrinsics
 from kosnet.geometry.se3 import inverse, rot_z
 from kosnet.metrics import add, rotation_error, translation_error
@@ -51,6 +52,9 @@ class DemoConfig:
     likelihood: str = "histogram"
     distractors: int = 3
     object_name: str = "mug"
+
+    def __post_init__(self) -> None:
+        check_seed(KosnetError, "seed", self.seed)
 
 
 @dataclass
@@ -183,13 +187,16 @@ def run_demo(
 ) -> dict[str, Any]:
     """Render, detect, fuse, report. Writes ``summary.json`` (and ``demo.rrd``) into ``out_dir``."""
     from fusion import fuse
-    from fusion.rerun_viz import RerunLogger, default_blueprint, open_recording
+    from fusion.rerun_viz import RerunLogger, check_recording_path, default_blueprint, open_recording
     from kosnet.decode.overlay import belief_layers, map_to_image
     from kosnet.decode.predictor import Predictor
     from kosnet.schema.jsonio import write_json_atomic
 
     start = time.perf_counter()
     out = Path(out_dir)
+    rrd_path = out / "demo.rrd" if rrd else None
+    if rrd_path is not None:  # before any work: a run that cannot publish its recording fails now
+        check_recording_path(rrd_path, option="demo.rrd")
     out.mkdir(parents=True, exist_ok=True)
     obj = load_object(cfg.object_name)
     predictor = Predictor(cfg.weights)
@@ -197,7 +204,6 @@ def run_demo(
     world_from_obj, views = demo_views(cfg, obj)
     points = obj.points(1000)
     names = [v.name for v in views]
-    rrd_path = out / "demo.rrd" if rrd else None
     log = RerunLogger(
         open_recording(
             "kosnet_demo",
@@ -207,70 +213,79 @@ def run_demo(
         ),
         save=rrd_path,
     )
-    log.world_axes()
-    log.set_frame(0)
-    log.object_mesh(f"{cfg.object_name}/truth", obj, world_from_obj, color=(60, 200, 90))
-    docs, view_rows = [], []
-    for v in views:
-        pred = predictor.predict(
-            v.rgb, v.camera, world_from_camera=v.world_from_cam, objects=[cfg.object_name]
-        )
-        docs.append(pred.view)
-        log.camera(v.name, v.camera, v.world_from_cam, v.rgb)
-        if "keypoints" in pred.maps:
-            size = (v.camera.width, v.camera.height)
-            log.beliefs(
-                v.name, {k: map_to_image(m, pred, size) for k, m in belief_layers(pred.maps).items()}, size
-            )
-        row: dict[str, Any] = {
-            "name": v.name,
-            "handle_hidden": v.handle_hidden,
-            "add_m": None,
-            "rotation_error_deg": None,
-            "translation_error_m": None,
-        }
-        dets = sorted(pred.view.detections, key=lambda d: -d.score)
-        if dets and dets[0].cam_from_object is not None:
-            d = dets[0]
-            row.update(pose_errors(v.world_from_cam @ d.cam_from_object, world_from_obj, obj, points))
-            log.detection_overlay(v.name, cfg.object_name, d.center_px, d.radius_px, d.north_px)
-            log.histogram(f"{v.name}/azimuth", d.azimuth_hist)
-            log.histogram(f"{v.name}/elevation", d.elevation_hist)
-            log.histogram(f"{v.name}/inplane_x", d.inplane_x_hist)
-        view_rows.append(row)
-    fused_row: dict[str, Any] = {"add_m": None, "rotation_error_deg": None, "translation_error_m": None}
-    fused_docs = []
     try:
-        estimates = fuse(docs, {cfg.object_name: obj}, likelihood=cfg.likelihood)
-    except Exception as err:  # noqa: BLE001 - report, never crash the demo
-        estimates = {}
-        fused_row["error"] = str(err)
-    est = estimates.get(cfg.object_name)
-    if est is not None:
-        fused_row.update(pose_errors(est.world_from_object, world_from_obj, obj, points))
-        fused_row.update(
-            {"iterations": est.iterations, "time_s": est.time_s, "inliers": [vf.inlier for vf in est.views]}
-        )
-        log.object_mesh(f"{cfg.object_name}/estimate", obj, est.world_from_object, color=(220, 60, 50))
-        log.covariance(cfg.object_name, est.world_from_object, est.covariance, radius_m=obj.bounding_radius)
-        log.histogram("yaw_posterior", est.yaw_posterior)
-        fused_docs = [e.to_json() for e in estimates.values()]
-    for i, row in enumerate(view_rows):
-        log.set_frame(i)
-        if row["add_m"] is not None:
-            log.scalar("view_add_cm", 100 * row["add_m"])
-    summary = {
-        "weights": cfg.weights,
-        "seed": cfg.seed,
-        "likelihood": cfg.likelihood,
-        "views": view_rows,
-        "fused": fused_row,
-        "runtime_s": time.perf_counter() - start,
-    }
-    write_json_atomic(out / "views.json", [d.to_json() for d in docs])
-    write_json_atomic(out / "fused.json", fused_docs)
-    log.text("summary", "```\n" + format_table(summary) + "\n```")
-    log.close()
+        log.world_axes()
+        log.set_frame(0)
+        log.object_mesh(f"{cfg.object_name}/truth", obj, world_from_obj, color=(60, 200, 90))
+        docs, view_rows = [], []
+        for v in views:
+            pred = predictor.predict(
+                v.rgb, v.camera, world_from_camera=v.world_from_cam, objects=[cfg.object_name]
+            )
+            docs.append(pred.view)
+            log.camera(v.name, v.camera, v.world_from_cam, v.rgb)
+            if "keypoints" in pred.maps:
+                size = (v.camera.width, v.camera.height)
+                layers = belief_layers(pred.maps)
+                log.beliefs(v.name, {k: map_to_image(m, pred, size) for k, m in layers.items()}, size)
+            row: dict[str, Any] = {
+                "name": v.name,
+                "handle_hidden": v.handle_hidden,
+                "add_m": None,
+                "rotation_error_deg": None,
+                "translation_error_m": None,
+            }
+            dets = sorted(pred.view.detections, key=lambda d: -d.score)
+            if dets and dets[0].cam_from_object is not None:
+                d = dets[0]
+                row.update(pose_errors(v.world_from_cam @ d.cam_from_object, world_from_obj, obj, points))
+                log.detection_overlay(v.name, cfg.object_name, d.center_px, d.radius_px, d.north_px)
+                log.histogram(f"{v.name}/azimuth", d.azimuth_hist)
+                log.histogram(f"{v.name}/elevation", d.elevation_hist)
+                log.histogram(f"{v.name}/inplane_x", d.inplane_x_hist)
+            view_rows.append(row)
+        fused_row: dict[str, Any] = {"add_m": None, "rotation_error_deg": None, "translation_error_m": None}
+        fused_docs = []
+        try:
+            estimates = fuse(docs, {cfg.object_name: obj}, likelihood=cfg.likelihood)
+        except Exception as err:  # noqa: BLE001 - report, never crash the demo
+            estimates = {}
+            fused_row["error"] = str(err)
+        est = estimates.get(cfg.object_name)
+        if est is not None:
+            fused_row.update(pose_errors(est.world_from_object, world_from_obj, obj, points))
+            fused_row.update(
+                {
+                    "iterations": est.iterations,
+                    "time_s": est.time_s,
+                    "inliers": [vf.inlier for vf in est.views],
+                }
+            )
+            log.object_mesh(f"{cfg.object_name}/estimate", obj, est.world_from_object, color=(220, 60, 50))
+            log.covariance(
+                cfg.object_name, est.world_from_object, est.covariance, radius_m=obj.bounding_radius
+            )
+            log.histogram("yaw_posterior", est.yaw_posterior)
+            fused_docs = [e.to_json() for e in estimates.values()]
+        for i, row in enumerate(view_rows):
+            log.set_frame(i)
+            if row["add_m"] is not None:
+                log.scalar("view_add_cm", 100 * row["add_m"])
+        summary = {
+            "weights": cfg.weights,
+            "seed": cfg.seed,
+            "likelihood": cfg.likelihood,
+            "views": view_rows,
+            "fused": fused_row,
+            "runtime_s": time.perf_counter() - start,
+        }
+        write_json_atomic(out / "views.json", [d.to_json() for d in docs])
+        write_json_atomic(out / "fused.json", fused_docs)
+        log.text("summary", "```\n" + format_table(summary) + "\n```")
+        log.close()
+    except BaseException:
+        log.discard()  # an error, Ctrl-C or SIGTERM: no demo.rrd, and no demo.rrd.partial
+        raise
     summary["runtime_s"] = time.perf_counter() - start
     write_json_atomic(out / "summary.json", summary)
     return summary

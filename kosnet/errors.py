@@ -23,6 +23,8 @@ __all__ = [
     "field_error",
     "check_real",
     "check_int",
+    "check_seed",
+    "SEED_MAX",
 ]
 
 
@@ -112,8 +114,22 @@ def check_real(
     return float(value)
 
 
-def check_int(cls: type[KosnetError], field: str, value: Any, *, at_least: int) -> int:
-    """``value`` as an int if it is an integer (numpy integers too, never a bool) >= ``at_least``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < at_least:
-        raise field_error(cls, field, f"an integer >= {at_least}", value)
+SEED_MAX = 2**32 - 1
+"""The largest seed numpy's legacy generators and torch.manual_seed both take."""
+
+
+def check_int(
+    cls: type[KosnetError], field: str, value: Any, *, at_least: int, at_most: int | None = None
+) -> int:
+    """``value`` as an int if it is an integer (numpy integers too, never a bool) in
+    [``at_least``, ``at_most``]."""
+    ok = not isinstance(value, bool) and isinstance(value, numbers.Integral) and int(value) >= at_least
+    if not ok or (at_most is not None and int(value) > at_most):
+        expected = f"an integer >= {at_least}" if at_most is None else f"an integer in [{at_least}, {at_most}]"
+        raise field_error(cls, field, expected, value)
     return int(value)
+
+
+def check_seed(cls: type[KosnetError], field: str, value: Any) -> int:
+    """A random seed: an integer in [0, 2**32 - 1] (numpy and torch refuse others, deep inside)."""
+    return check_int(cls, field, value, at_least=0, at_most=SEED_MAX)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -158,6 +159,21 @@ class BopKosDataset(Dataset):
     def __len__(self) -> int:
         return len(self.bop)
 
+    def identity(self) -> dict[str, Any]:
+        """What fixes the samples of an epoch: the data (folder, split, objects, image count) and how
+        they are turned into samples (input size, labels, augmentation). A training checkpoint
+        records it, and a resume that would see other samples is refused
+        (:func:`kosnet.train.loop.train`)."""
+        return {
+            "root": str(Path(self.bop.split_dir).resolve()),
+            "objects": list(self.objects),
+            "images": len(self),
+            "input_size": list(self.input_size),
+            "uncertainty": self.uncertainty,
+            "augment": None if self.augment is None else _jsonable(asdict(self.augment)),
+            "min_visib_fract": self.min_visib_fract,
+        }
+
     def set_epoch(self, epoch: int) -> None:
         """Select the epoch whose augmentations ``__getitem__`` draws (call it before each epoch)."""
         self.epoch = int(epoch)
@@ -289,3 +305,12 @@ class BopKosDataset(Dataset):
             )
         sample["weight"] = torch.tensor(1.0, dtype=torch.float32)
         return sample
+
+
+def _jsonable(value: Any) -> Any:
+    """Tuples as lists, as JSON (and a checkpoint's config) stores them, so identities compare equal."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value

@@ -53,7 +53,7 @@ from kosnet.data.bop import DEPTH_SCALE_MM, write_scene
 from kosnet.data.bop_models import write_models
 from kosnet.data.randomize import RandomizationRanges
 from kosnet.data.synth import SceneSettings, nominal_camera, render_scene_images
-from kosnet.errors import DataError, KosnetError, RenderError, field_error
+from kosnet.errors import DataError, KosnetError, RenderError, check_seed, field_error
 from kosnet.uncertainty import DEFAULT_SSAA
 
 __all__ = [
@@ -134,6 +134,7 @@ class RenderConfig:
         W, H = self.resolution
         if not all(isinstance(v, int) and 8 <= v <= 8192 for v in (W, H)):
             raise field_error(KosnetError, "resolution", "W x H, each in [8, 8192]", self.resolution)
+        check_seed(KosnetError, "seed", self.seed)
         if self.uncertainty not in ("fd", "spike"):
             raise field_error(KosnetError, "uncertainty", "'fd' or 'spike'", self.uncertainty)
         if not self.split or "/" in self.split or self.split.startswith(".") or self.split == "models":

@@ -7,7 +7,7 @@ import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from kosnet.errors import KosnetError, field_error
+from kosnet.errors import KosnetError, check_seed, field_error
 from kosnet.model.config import ARCHS, CONFIGS, PRECISIONS
 
 __all__ = ["TrainConfig", "TrainConfigError", "PRECISIONS", "HEADS"]
@@ -98,6 +98,7 @@ class TrainConfig:
             positive_int("lr_decay_every_steps", self.lr_decay_every_steps)
         if not (isinstance(self.num_workers, int) and self.num_workers >= 0):
             raise field_error(TrainConfigError, "num_workers", "an integer >= 0", self.num_workers)
+        check_seed(TrainConfigError, "seed", self.seed)
         for name, low in (("lr", 0.0), ("lr_decay_every_epochs", 0.0)):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > low):

@@ -154,6 +154,24 @@ def _check_resume(config: TrainConfig, saved: dict[str, Any]) -> None:
             )
 
 
+def _check_resume_data(identity: dict[str, Any] | None, saved: dict[str, Any] | None) -> None:
+    """The samples a resumed run draws must be those of its checkpoint: the same data, input size,
+    labels and augmentation (a checkpoint written before this was recorded is not checked)."""
+    if identity is None or saved is None:
+        return
+    key, was, now = "data", saved, identity
+    while isinstance(was, dict) and isinstance(now, dict):  # down to the first setting that differs
+        diff = [k for k in sorted(set(was) | set(now)) if was.get(k) != now.get(k)]
+        if not diff:
+            return
+        key, was, now = f"{key}.{diff[0]}", was.get(diff[0]), now.get(diff[0])
+    raise TrainConfigError(
+        f"{key}: the checkpoint was trained with {was!r}, this run asks for {now!r}; "
+        "use the same data and settings to resume, or a new --out to start a new run",
+        field=key,
+    )
+
+
 def _truncate_log(path: Path, step: int) -> None:
     """Drop log lines past ``step`` (written after the last checkpoint of an interrupted run)."""
     if not path.is_file():
@@ -279,11 +297,14 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
     if info.is_main:
         _remove_leftovers(out)
     ckpt = load_checkpoint(ckpt_path) if ckpt_path.is_file() else None
+    identify = getattr(dataset, "identity", None)
+    data_identity = identify() if callable(identify) else None
     saved_precision = ckpt["config"].get("precision") if ckpt is not None else None
     precision = resolve_precision(config.precision, info.device, checkpoint=saved_precision)
     config = replace(config, precision=precision)
     if ckpt is not None:
         _check_resume(config, ckpt["config"])
+        _check_resume_data(data_identity, ckpt.get("data"))
         model = build(config.arch, config.model_config, config.objects)
         model.load_state_dict(ckpt["model"])
     else:
@@ -363,6 +384,7 @@ def _train(  # noqa: PLR0913 (the public train()'s arguments, passed through)
                 "epoch": epoch,
                 "position": position,
                 "config": config.to_json(),
+                "data": data_identity,
                 "world_size": info.world_size,
                 "model": model.state_dict(),
                 "optimizer": optimizer.state_dict(),

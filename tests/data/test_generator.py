@@ -253,3 +253,19 @@ def test_scratch_dataset_is_a_fresh_tiny_bop_dataset_of_the_asked_split():
         shutil.rmtree(again)
     finally:
         shutil.rmtree(out)
+
+
+@pytest.mark.parametrize("seed", [-1, 2**32, 1.5, True])
+def test_a_seed_numpy_or_torch_would_refuse_is_refused_before_anything_is_written(tmp_path, seed):
+    from kosnet.demo import DemoConfig
+    from kosnet.errors import KosnetError
+    from kosnet.train.config import TrainConfig
+
+    with pytest.raises(KosnetError, match=r"^seed: expected an integer in \[0, 4294967295\]"):
+        RenderConfig(out=tmp_path / "d", objects=("mug",), scenes=1, images_per_scene=1, seed=seed)
+    assert not (tmp_path / "d").exists()
+    for build in (lambda: DemoConfig(seed=seed), lambda: TrainConfig(steps=1, seed=seed)):
+        with pytest.raises(KosnetError, match=r"^seed: expected"):
+            build()
+    ok = RenderConfig(out=tmp_path / "d", objects=("mug",), scenes=1, images_per_scene=1, seed=2**32 - 1)
+    assert ok.seed == 2**32 - 1

@@ -615,6 +615,9 @@ simple(
 simple("render/zero-shards", lambda c: _render(c, "--num-shards", "0"), "num_shards")
 simple("render/zero-workers", lambda c: _render(c, "--workers", "0"), "--workers")
 simple("render/unknown-object", lambda c: _render(c, objects="teapot"), "object", "teapot")
+simple("render/negative-seed", lambda c: _render(c, "--seed", "-1"), "seed", "[0, 4294967295]", "-1")
+simple("render/seed-too-large", lambda c: _render(c, "--seed", str(2**32)), "seed", "4294967296")
+simple("demo/negative-seed", lambda c: ["demo", "--out", str(c.root / "d"), "--seed", "-1"], "seed", "-1")
 simple("render/duplicate-objects", lambda c: _render(c, objects="mug,mug"), "objects")
 simple("render/empty-objects", lambda c: _render(c, objects=","), "objects")
 simple("render/split-escapes", lambda c: _render(c, "--split", "../x"), "split")
@@ -662,6 +665,7 @@ def _train_args(*extra: str) -> Callable[[Ctx], list[str]]:
 
 simple("train/negative-steps", _train_args("--steps", "-1"), "steps", "-1")
 simple("train/zero-batch", _train_args("--batch-size", "0"), "batch_size")
+simple("train/seed-too-large", _train_args("--seed", str(2**32)), "seed", "[0, 4294967295]")
 simple("train/batch-larger-than-dataset", _train_args("--batch-size", "64"), "dataset", "64")
 simple("train/input-size-not-multiple-of-8", _train_args("--input-size", "60x60"), "input_size", "60x60")
 simple("train/input-size-garbage", _train_args("--input-size", "big"), "input_size")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 
 import pytest
 import torch
@@ -107,6 +108,34 @@ def test_resume_with_other_settings_is_refused(tmp_path):
     with pytest.raises(TrainConfigError) as err:
         train(TrainConfig(steps=2, batch_size=4, precision="fp32"), data, tmp_path, progress=False)
     assert err.value.field == "batch_size" and "new --out" in str(err.value)
+
+
+def test_resume_on_other_samples_is_refused_naming_the_data_setting(tmp_path, request):
+    from kosnet.data.augment import AugmentConfig
+    from kosnet.data.dataset import BopKosDataset
+    from kosnet.data.generator import render_scratch_dataset
+
+    root = render_scratch_dataset(("mug",), scenes=1, images_per_scene=2, split="train")
+    request.addfinalizer(lambda: shutil.rmtree(root, ignore_errors=True))
+
+    def data(**kw):
+        kw = {"input_size": (32, 32), "uncertainty": "spike", **kw}
+        return BopKosDataset(root, arch="kosnet-kp2", **kw)
+
+    run = tmp_path / "run"
+    train(TrainConfig(steps=1, batch_size=2, precision="fp32"), data(), run, progress=False)
+    assert load_checkpoint(run / "checkpoint.pt")["data"] == data().identity()
+    for kw, field in (
+        ({"input_size": (40, 40)}, "data.input_size"),
+        ({"augment": False}, "data.augment"),
+        ({"augment": AugmentConfig(blur_sigma_range=(0.1, 0.64))}, "data.augment.blur_sigma_range"),
+        ({"min_visib_fract": 0.3}, "data.min_visib_fract"),
+    ):
+        with pytest.raises(TrainConfigError) as err:
+            train(TrainConfig(steps=2, batch_size=2, precision="fp32"), data(**kw), run, progress=False)
+        assert err.value.field == field and "new --out" in str(err.value)
+    result = train(TrainConfig(steps=2, batch_size=2, precision="fp32"), data(), run, progress=False)
+    assert result.start_step == 1 and result.step == 2
 
 
 def test_init_fine_tunes_from_trained_weights(tmp_path):
