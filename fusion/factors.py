@@ -258,10 +258,24 @@ def constant_velocity_error(
 
 
 def constant_velocity_factor(
-    x0: int, v0: int, x1: int, v1: int, dt_s: float, accel_rot: float, accel_m: float
+    x0: int,
+    v0: int,
+    x1: int,
+    v1: int,
+    dt_s: float,
+    accel_rot: float,
+    accel_m: float,
+    *,
+    min_noise_dt_s: float = 0.0,
 ) -> gtsam.CustomFactor:
-    """The constant-velocity motion factor between (X0, V0) and (X1, V1), analytic Jacobians."""
-    cov = constant_velocity_covariance(dt_s, accel_rot, accel_m)
+    """The constant-velocity motion factor between (X0, V0) and (X1, V1), analytic Jacobians.
+
+    ``min_noise_dt_s``: the noise is that of a step at least this long (the prediction uses ``dt_s``).
+    Short steps make the factor's information so large next to the velocity prior's that iSAM2 finds
+    the system indeterminate (GTSAM raises): at the tracker's default densities for 1 ms steps, which a
+    5 ms floor fixes; at a tenth of them, 10 ms; at a hundredth, not even 20 ms.
+    """
+    cov = constant_velocity_covariance(max(float(dt_s), min_noise_dt_s), accel_rot, accel_m)
     dt = float(dt_s)
 
     def fn(values: gtsam.Values, want: bool) -> tuple[np.ndarray, list | None]:

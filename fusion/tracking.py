@@ -31,6 +31,7 @@ Initialisation, lock-on and recovery:
 
 from __future__ import annotations
 
+import logging
 import math
 import numbers
 import time
@@ -64,6 +65,7 @@ from kosnet.schema import YAW_BINS, FusedEstimate, ViewFit, parse_views
 __all__ = ["Tracker", "TrackerConfig", "MOTION_MODELS"]
 
 MOTION_MODELS = ("random_walk", "constant_velocity")
+_log = logging.getLogger(__name__)
 CHI2_6DOF_999 = 22.458
 
 
@@ -78,6 +80,10 @@ class TrackerConfig:
         initial_velocity_rot_rad, initial_velocity_m: prior spread of a new track's velocity (per s).
         reinit_after_s: a track unseen for longer restarts from its next detection.
         drop_after_s: a track unseen for longer is deleted (None: never).
+        min_motion_noise_dt_s: the constant-velocity factor's noise is that of a step at least this
+            long, seconds (the prediction keeps the real step; :func:`fusion.factors.
+            constant_velocity_factor`): at 1 kHz frames iSAM2 found the system indeterminate without
+            it. Frames further apart than this (30 Hz: 33 ms) are unchanged.
         relinearize_threshold: iSAM2's relinearisation threshold for poses (rad, m). PITFALLS
             suggests 0.003 - 0.01; 0.02 gave the same median errors here (1.83 deg / 1.43 mm over 300
             frames, two cameras, constant velocity) at about 20% less time per update
@@ -110,6 +116,7 @@ class TrackerConfig:
     initial_velocity_m: float = 0.3
     reinit_after_s: float = 1.0
     drop_after_s: float | None = None
+    min_motion_noise_dt_s: float = 0.005
     relinearize_threshold: float = 0.02
     relinearize_velocity_threshold: float = 0.3
     relinearize_skip: int = 3
@@ -136,7 +143,7 @@ class TrackerConfig:
             "yaw_gaussian_below_rad",
         ):
             check_real(KosnetError, f"tracker.{name}", getattr(self, name), above=0.0)
-        for name in ("switch_trigger_nats", "switch_margin_nats"):
+        for name in ("switch_trigger_nats", "switch_margin_nats", "min_motion_noise_dt_s"):
             check_real(KosnetError, f"tracker.{name}", getattr(self, name), at_least=0.0)
         if self.drop_after_s is not None:
             check_real(KosnetError, "tracker.drop_after_s", self.drop_after_s, above=0.0)
@@ -207,6 +214,7 @@ class _Track:
         self.updates = 0
         self.switches = 0
         self.restarts = 0
+        self.smoother_failures = 0
         self.broad = False
         self.refused: np.ndarray | None = None
         # While lost, the track coasts from this anchor (state, covariances, time) outside the smoother.
@@ -257,7 +265,16 @@ class _Track:
             graph.add(random_walk_factor(_x(k0), _x(k1), dt, c.random_walk_rot_rad, c.random_walk_m))
         else:
             graph.add(
-                constant_velocity_factor(_x(k0), _v(k0), _x(k1), _v(k1), dt, c.accel_rot_rad, c.accel_m)
+                constant_velocity_factor(
+                    _x(k0),
+                    _v(k0),
+                    _x(k1),
+                    _v(k1),
+                    dt,
+                    c.accel_rot_rad,
+                    c.accel_m,
+                    min_noise_dt_s=c.min_motion_noise_dt_s,
+                )
             )
 
     def _prior(self, graph: gtsam.NonlinearFactorGraph, k: int, X: np.ndarray) -> None:
@@ -437,6 +454,15 @@ class _Track:
             if problem is None:
                 self._coast(t)
                 return runs
+            if not self.smoother_failures:
+                _log.warning(
+                    "track %s: iSAM2 found the system indeterminate at t=%.6f s; the track restarts "
+                    "from this frame (short frame steps with small accel densities: raise "
+                    "tracker.accel_* or tracker.min_motion_noise_dt_s)",
+                    self.name,
+                    t,
+                )
+            self.smoother_failures += 1
             sol = solve_pose(problem, position, self.cfg.fusion)
             self.start(t, problem, sol.world_from_object)
             return runs + sol.runs

@@ -172,6 +172,26 @@ def test_a_smoother_that_gives_out_while_predicting_coasts_instead_of_raising(mu
     assert track.restarts == 2 and track.anchor is None
 
 
+def test_constant_velocity_tracks_at_1khz_and_a_smoother_that_gives_out_restarts_with_a_warning(mug, caplog):
+    seq = simulate_sequence(mug, 12, np.random.default_rng(21), gap_frames=())
+    tracker = Tracker(motion="constant_velocity")
+    for k, frame in enumerate(seq.frames):  # 1 ms apart: iSAM2 raised at the second frame before
+        out = tracker.update(k * 1e-3, frame["views"])
+    assert tracker.tracks["mug"].restarts == 1 and tracker.tracks["mug"].smoother_failures == 0
+    assert _err(out["mug"].world_from_object, seq.truth[-1]["mug"])[1] < 0.01
+    # Without the floor (or with far smaller densities) iSAM2 gives out; the track restarts from
+    # each frame's own MAP, says so once, and never raises.
+    exact = TrackerConfig(min_motion_noise_dt_s=1e-9)
+    tracker = Tracker(motion="constant_velocity", config=exact)
+    with caplog.at_level("WARNING", logger="fusion.tracking"):
+        for k, frame in enumerate(seq.frames[:4]):
+            out = tracker.update(k * 1e-3, frame["views"])
+    track = tracker.tracks["mug"]
+    assert track.smoother_failures >= 1 and track.restarts == 1 + track.smoother_failures
+    assert sum("iSAM2 found the system indeterminate" in r.message for r in caplog.records) == 1
+    assert _err(out["mug"].world_from_object, seq.truth[3]["mug"])[1] < 0.01
+
+
 def test_a_lost_track_is_reacquired_where_its_object_reappears(mug):
     rng = np.random.default_rng(17)
     cams = ring_cameras(np.zeros(3), 2, rng, distance_m=(1.2, 1.3))
