@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from kosnet.decode.predictor import Predictor
-from kosnet.errors import KosnetError
+from kosnet.errors import DataError, KosnetError
 from kosnet.geometry import kos_from_pose
 from kosnet.metrics import add, adi, auc, credible_set_contains, histogram_nll, rotation_error
 from kosnet.objects import ObjectModel
@@ -219,6 +219,13 @@ def evaluate(
         on_image: called with (record, prediction) for each image (plots, logging).
     """
     names = {o.name for o in predictor.objects}
+    data_names = getattr(getattr(dataset, "models", None), "names", None)
+    if data_names is not None and not names & set(data_names.values()):
+        raise DataError(
+            f"objects: the network ({predictor.weights_name}) knows {', '.join(sorted(names))} and the "
+            f"dataset has {', '.join(sorted(data_names.values())) or 'no objects'}: nothing to evaluate",
+            field="objects",
+        )
     results: dict[str, ObjectResult] = {}
     points: dict[str, np.ndarray] = {}
     models: dict[str, ObjectModel] = {o.name: o for o in predictor.objects}
@@ -229,7 +236,11 @@ def evaluate(
     count = 0
     for rec in it:
         count += 1
-        pred = predictor.predict(rec.load_rgb(), rec.camera)
+        rgb = rec.load_rgb()
+        try:
+            pred = predictor.predict(rgb, rec.camera)
+        except KosnetError as err:  # say which of the dataset's images
+            raise type(err)(f"{rec.rgb_path}: {err}", field=err.field) from None
         if on_image is not None:
             on_image(rec, pred)
         by_name: dict[str, list[Any]] = {}

@@ -95,3 +95,40 @@ def test_metric_auc_is_adi_for_a_symmetric_object_and_add_otherwise():
     assert mug.metric_auc() == mug.summary()["auc_add"] and plate.metric_auc() == plate.summary()["auc_adi"]
     assert plate.metric_auc() > mug.metric_auc() > 0.0
     assert ObjectResult("box", False).metric_auc() == 0.0
+
+
+def _render(out, name):
+    from kosnet.data.generator import RenderConfig, render_dataset
+
+    config = RenderConfig(
+        out=out, objects=(name,), scenes=1, images_per_scene=1, resolution=(64, 64), uncertainty="spike"
+    )
+    render_dataset(config, in_process=True, progress=False)
+    return out
+
+
+def test_a_dataset_without_the_networks_objects_is_an_error_not_an_empty_report(tmp_path):
+    from kosnet.data.bop import BopDataset
+    from kosnet.decode.evaluation import evaluate
+    from kosnet.decode.predictor import Predictor
+    from kosnet.errors import DataError
+
+    expected = r"^objects: the network \(kosnet-small\) knows mug, plate and the dataset has box: nothing"
+    with pytest.raises(DataError, match=expected):
+        evaluate(Predictor("kosnet-small"), BopDataset(_render(tmp_path / "box", "box")))
+
+
+def test_an_image_that_does_not_fit_its_camera_is_named_by_its_path(tmp_path):
+    import cv2
+
+    from kosnet.data.bop import BopDataset
+    from kosnet.decode.evaluation import evaluate
+    from kosnet.decode.predictor import Predictor
+    from kosnet.errors import DataError
+
+    data = _render(tmp_path / "mug", "mug")
+    rgb = next((data / "train").glob("*/rgb/*.png"))
+    cv2.imwrite(str(rgb), np.zeros((48, 80, 3), np.uint8))
+    with pytest.raises(DataError) as err:
+        evaluate(Predictor("kosnet-small"), BopDataset(data))
+    assert str(err.value).startswith(f"{rgb}: image: expected 64x64"), str(err.value)
