@@ -134,7 +134,7 @@ def resolve_object(name: str, objects: Mapping[str, ObjectModel] | None, field: 
     known = sorted(set(objects or ()) | set(BUILTIN_OBJECTS))
     raise ObjectError(
         f"{field}: unknown object {name!r}; expected one of {', '.join(known)} "
-        "(pass objects={name: model})",
+        "(from Python, fuse and Tracker take objects={name: ObjectModel})",
         field=field,
     )
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 
 from kosnet.cli._common import print_json
+from kosnet.errors import KosnetError
 
 __all__ = ["add_arguments", "run"]
 
@@ -44,6 +45,9 @@ def run(args: argparse.Namespace) -> int:
     config = FusionConfig(
         calibration=Calibration(temperature=args.temperature), outlier_prob=args.outlier_prob
     )
-    estimates = fuse(views, likelihood=args.likelihood, config=config)
+    try:
+        estimates = fuse(views, likelihood=args.likelihood, config=config)
+    except KosnetError as err:  # valid documents that fusion refuses (an unknown object): say which file
+        raise type(err)(f"{args.views}: {err}", field=err.field) from None
     print_json([est.to_json() for est in estimates.values()])
     return 0

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from kosnet.errors import KosnetError
+
 __all__ = ["add_arguments", "run"]
 
 
@@ -39,7 +41,11 @@ def run(args: argparse.Namespace) -> int:
     tracker = Tracker(motion=args.motion, lag_s=args.lag, likelihood=args.likelihood)
     out = sys.stdout
     for frame in iter_sequence(args.sequence):
-        for est in tracker.update(frame.t, frame.views).values():
+        try:
+            estimates = tracker.update(frame.t, frame.views)
+        except KosnetError as err:  # valid JSON the tracker refuses (an unknown object): say where
+            raise type(err)(f"{args.sequence}: frame t={frame.t!r}: {err}", field=err.field) from None
+        for est in estimates.values():
             out.write(dumps(est.to_json()) + "\n")
         out.flush()
     return 0

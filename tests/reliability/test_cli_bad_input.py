@@ -238,6 +238,25 @@ simple(
 )
 simple("track/missing-views", lambda c: ["track", c.w("nov.jsonl", '{"t": 1.0}\n')], "line 1", "views")
 simple("track/negative-lag", lambda c: ["track", c.g("seq"), "--lag", "-1"], "lag")
+
+
+def _teapot(views: list) -> None:
+    views[0]["detections"][0]["object"] = "teapot"
+
+
+def _teapot_sequence(c: Ctx) -> list[str]:
+    views = copy.deepcopy(c.views)
+    _teapot(views)
+    return ["track", c.w("teapot.jsonl", json.dumps({"t": 0.5, "views": views}) + "\n")]
+
+
+simple(
+    "fuse/unknown-object-names-the-file",
+    lambda c: ["fuse", c.views_with("teapot.json", _teapot)],
+    "teapot.json: views[0].detections[0].object",
+    "unknown object 'teapot'",
+)
+simple("track/unknown-object-names-the-frame", _teapot_sequence, "teapot.jsonl: frame t=0.5", "'teapot'")
 simple("track/nan-lag", lambda c: ["track", c.g("seq"), "--lag", "nan"], "lag")
 simple("track/unknown-motion", lambda c: ["track", c.g("seq"), "--motion", "teleport"], "--motion")
 
