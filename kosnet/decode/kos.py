@@ -283,7 +283,17 @@ def gaussian_pose(
     for Jr, C in zip(rows, covs, strict=True):
         info += Jr.T @ np.linalg.solve(C, Jr)
     cov = np.linalg.inv(info)
-    return T, 0.5 * (cov + cov.T)
+    cov = 0.5 * (cov + cov.T)
+    # Extreme but valid geometry (a principal point far outside the image: very oblique rays) can
+    # make the translation's variances ~1e-13 next to rotation variances ~1, which the detection
+    # schema refuses as not positive definite; eigenvalues are floored at 1e-10 of the trace (a
+    # normal detection's smallest, about (1 cm)^2 against a trace below 10, is untouched).
+    lam, vec = np.linalg.eigh(cov)
+    floor = 1e-10 * max(1.0, float(np.sum(lam)))
+    if lam[0] < floor:
+        cov = (vec * np.maximum(lam, floor)) @ vec.T
+        cov = 0.5 * (cov + cov.T)
+    return T, cov
 
 
 def _block(maps: Mapping[str, np.ndarray], head: str, j: int, n_obj: int) -> np.ndarray:

@@ -373,3 +373,24 @@ def test_refine_azimuth_leaves_out_only_elevations_that_cannot_matter():
     bound = 36 * kept / ka.OUTLIER_EPS
     np.testing.assert_allclose(pruned.azimuth_hist, full.azimuth_hist, rtol=bound)
     assert not np.array_equal(pruned.azimuth_hist, full.azimuth_hist)  # pruning did change something
+
+
+def test_a_far_off_principal_point_still_gives_a_valid_pose_covariance():
+    # cx 10000 px for a 64 px image (inside the schema's range): the rays are nearly parallel to the
+    # image plane, the translation's variances fell to ~1e-13 beside rotation variances ~1, and the
+    # detection was refused as "pose_covariance: not positive definite".
+    from dataclasses import replace
+
+    from kosnet.geometry import CameraIntrinsics
+
+    mug = load_object("mug")
+    maps, objs = oracle_maps([(mug, mug_pose())])
+    det = decode_kosnet(maps, objs, CAM)[0]
+    far = CameraIntrinsics(CAM.fx, CAM.fy, 10000.0, CAM.cy, CAM.width, CAM.height)
+    T, C = gaussian_pose(det, far, mug)
+    lam = np.linalg.eigvalsh(C)
+    assert lam[0] >= 1e-10 * lam.sum() * (1 - 1e-6)
+    checked = replace(det, cam_from_object=T, pose_covariance=C)  # validates
+    assert np.allclose(checked.pose_covariance, C)
+    _, C_normal = gaussian_pose(det, CAM, mug)
+    assert np.linalg.eigvalsh(C_normal)[0] > 1e-10 * np.trace(C_normal)  # the floor leaves these alone
