@@ -88,9 +88,11 @@ class Calibration:
     inplane_x: float = 1.0
 
     def __post_init__(self) -> None:
-        check_real(KosnetError, "calibration.temperature", self.temperature, above=0.0)
+        # Bounded so that the row scales sqrt(weight / temperature), at most 1e6, keep the squared
+        # residuals and the robust loss's derivatives finite (1e-300 overflowed them).
+        check_real(KosnetError, "calibration.temperature", self.temperature, at_least=1e-6, below=1e6)
         for name in ("center", "north", "radius", "elevation", "azimuth", "inplane_x"):
-            check_real(KosnetError, f"calibration.{name}", getattr(self, name), at_least=0.0)
+            check_real(KosnetError, f"calibration.{name}", getattr(self, name), at_least=0.0, below=1e6)
 
     def row_scales(self) -> np.ndarray:
         """(8,) sqrt(weight / temperature) per residual row."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,7 @@ import numpy as np
 
 __all__ = [
     "add_rerun_args",
+    "check_recording_path",
     "open_recording",
     "RerunLogger",
     "covariance_ellipsoid",
@@ -40,13 +42,63 @@ def add_rerun_args(parser: argparse.ArgumentParser, *, default_save: str | None 
     group.add_argument("--spawn", action="store_true", help="open a Rerun viewer (where one is installed)")
 
 
+def check_recording_path(save: str | Path, *, option: str = "save") -> Path:
+    """Refuse, before any work starts, a ``.rrd`` path that the recording could not be published to.
+
+    The recording is written to ``<save>.partial`` and renamed onto ``save`` at :meth:`RerunLogger.close`:
+    a directory at ``save``, a parent that is a file, or a folder that refuses new files would otherwise
+    fail only at the end of a long run (or at its start, as an internal error of Rerun).
+
+    Args:
+        save: the ``.rrd`` path; its missing parent folders are created when the recording opens.
+        option: the option or field the error names (``--rerun``, ``demo.rrd``).
+
+    Returns:
+        ``save`` as a ``Path``.
+
+    Raises:
+        KosnetError: ``--rerun: expected a .rrd file, found a directory: runs/a``, and the like.
+    """
+    from kosnet.errors import KosnetError
+
+    path = Path(save)
+    field = option.lstrip("-").replace("-", "_")
+
+    def refuse(problem: str) -> KosnetError:
+        return KosnetError(f"{option}: {problem}", field=field)
+
+    partial = Path(str(path) + ".partial")
+    for p in (path, partial):
+        if p.is_dir():
+            raise refuse(f"expected a .rrd file, found a directory: {p}")
+    folder = next((p for p in (path.parent, *path.parent.parents) if p.exists()), None)
+    if folder is None:  # only when the working directory itself is gone
+        raise refuse(f"no existing folder above {path}")
+    if not folder.is_dir():
+        raise refuse(f"{folder} is not a folder, so {path} cannot be created")
+    try:
+        # An unnamed file where the OS supports one (O_TMPFILE): nothing is left behind, even by a kill.
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as err:
+        raise refuse(f"cannot create {path}: {err.strerror or err} (in {folder})") from None
+    return path
+
+
 def open_recording(
-    app_id: str, *, save: str | Path | None = None, spawn: bool = False, blueprint: Any = None
+    app_id: str,
+    *,
+    save: str | Path | None = None,
+    spawn: bool = False,
+    blueprint: Any = None,
+    option: str = "save",
 ):
     """A ``rr.RecordingStream`` writing to ``save`` and/or a spawned viewer; ``None`` when neither.
 
     The ``.rrd`` file is written under a temporary name and moved into place by
-    :meth:`RerunLogger.close`, so an interrupted run never leaves a truncated recording behind.
+    :meth:`RerunLogger.close`, so an interrupted run never leaves a truncated recording behind;
+    :meth:`RerunLogger.discard` removes it instead. ``save`` is checked first
+    (:func:`check_recording_path`, naming ``option``).
     """
     if save is None and not spawn:
         return None
@@ -54,12 +106,19 @@ def open_recording(
 
     rec = rr.RecordingStream(app_id)
     if save is not None:
-        path = Path(save)
+        path = check_recording_path(save, option=option)
         path.parent.mkdir(parents=True, exist_ok=True)
         partial = Path(str(path) + ".partial")
         # A leftover of a killed run: never published, and never appended to.
         partial.unlink(missing_ok=True)
-        rec.save(str(partial), default_blueprint=blueprint)
+        try:
+            rec.save(str(partial), default_blueprint=blueprint)
+        except RuntimeError as err:  # Rerun's sink could not create the file
+            from kosnet.errors import KosnetError
+
+            partial.unlink(missing_ok=True)
+            field = option.lstrip("-").replace("-", "_")
+            raise KosnetError(f"{option}: cannot write {path}: {err}", field=field) from None
     if spawn:
         rec.spawn(default_blueprint=blueprint)
     return rec
@@ -316,21 +375,46 @@ class RerunLogger:
         self.rec.log(path, rr.TextDocument(text, media_type="text/markdown"))
 
     def close(self) -> Path | None:
-        """Flush and publish the ``.rrd`` (atomic rename of the partial file). Returns its path."""
+        """Flush and publish the ``.rrd`` (atomic rename of the partial file). Returns its path.
+
+        When publishing fails (or is interrupted) the partial file is removed and the error, naming
+        ``save`` rather than the partial file, propagates.
+        """
         if self.rec is None:
             return None
-        self.rec.flush()
-        self.rec.disconnect()
-        self.rec = None
-        if self.save is None:
-            return None
-        final = Path(self.save)
-        partial = Path(str(final) + ".partial")
-        if partial.exists():
-            _fsync_file(partial)  # durable before it is published under the final name
-            partial.replace(final)
-            _fsync_dir(final.parent)
+        rec, self.rec = self.rec, None
+        final = Path(self.save) if self.save is not None else None
+        partial = Path(str(final) + ".partial") if final is not None else None
+        try:
+            rec.flush()
+            rec.disconnect()
+            if final is None or partial is None:
+                return None
+            if partial.exists():
+                _fsync_file(partial)  # durable before it is published under the final name
+                partial.replace(final)
+        except BaseException as err:
+            if partial is not None:
+                partial.unlink(missing_ok=True)
+            if isinstance(err, OSError) and final is not None:
+                raise OSError(err.errno, err.strerror, str(final)) from err
+            raise
+        _fsync_dir(final.parent)
         return final
+
+    def discard(self) -> None:
+        """Stop recording and remove the unpublished partial file (after an error or an interrupt).
+
+        A no-op when nothing is recorded or the recording was already published by :meth:`close`.
+        """
+        if self.rec is None:
+            return
+        rec, self.rec = self.rec, None
+        try:
+            rec.disconnect()
+        finally:
+            if self.save is not None:
+                Path(str(self.save) + ".partial").unlink(missing_ok=True)
 
 
 def _fsync_file(path: Path) -> None:

@@ -125,7 +125,9 @@ def check_int(
     [``at_least``, ``at_most``]."""
     ok = not isinstance(value, bool) and isinstance(value, numbers.Integral) and int(value) >= at_least
     if not ok or (at_most is not None and int(value) > at_most):
-        expected = f"an integer >= {at_least}" if at_most is None else f"an integer in [{at_least}, {at_most}]"
+        expected = f"an integer >= {at_least}"
+        if at_most is not None:
+            expected = f"an integer in [{at_least}, {at_most}]"
         raise field_error(cls, field, expected, value)
     return int(value)
 

@@ -110,7 +110,7 @@ def add_refine_argument(p: Any) -> None:
 
 def refine_from_args(args: Any) -> Any:
     """``--edge-refine`` as an :class:`~kosnet.decode.refine.EdgeRefineConfig`, or None for the sidecar's."""
-    from kosnet.decode.refine import EdgeRefineConfig
+    from kosnet.decode.refine import MAX_PRIOR_WEIGHT, EdgeRefineConfig
     from kosnet.errors import KosnetError, field_error
 
     text = str(getattr(args, "edge_refine", "auto")).strip().lower()
@@ -122,7 +122,8 @@ def refine_from_args(args: Any) -> Any:
         weight = float(text)
         return EdgeRefineConfig(enabled=True, prior_weight=weight)
     except (ValueError, KosnetError):
-        raise field_error(KosnetError, "--edge-refine", "auto, off or a prior weight >= 0", text) from None
+        expected = f"auto, off or a prior weight in [0, {MAX_PRIOR_WEIGHT:g}]"
+        raise field_error(KosnetError, "--edge-refine", expected, text) from None
 
 
 def zoom_from_args(args: Any) -> Any:

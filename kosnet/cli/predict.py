@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import tempfile
 from pathlib import Path
 
 from kosnet.cli._common import (
@@ -39,17 +40,55 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
             "the estimate"
         ),
     )
-    p.add_argument("--overlay", metavar="OUT.png", help="write the belief maps over the image (paper Fig. 5)")
-    p.add_argument("--out", metavar="OUT.json", help="write the document here (atomically) instead of stdout")
+    p.add_argument(
+        "--overlay", metavar="OUT.png", help="write the belief maps over the image as PNG (paper Fig. 5)"
+    )
+    p.add_argument(
+        "--out",
+        metavar="OUT.json",
+        help="write the document here (atomically; missing folders are created) instead of stdout",
+    )
     p.add_argument("--json", action="store_true", help="print the document as JSON (the default)")
+
+
+def _check_output(path: str, option: str) -> Path:
+    """``path`` as a Path if a file can be written there (its missing folders created); else a
+    :class:`KosnetError` naming ``option``. Called for every output before any work or write."""
+    from kosnet.errors import KosnetError
+
+    target = Path(path)
+    field = option.lstrip("-")
+    if target.is_dir():
+        raise KosnetError(f"{option}: expected a file path, found a directory: {target}", field=field)
+    folder = next((f for f in (target.parent, *target.parent.parents) if f.exists()), Path("."))
+    if not folder.is_dir():
+        raise KosnetError(f"{option}: {folder} is not a folder, so {target} cannot be created", field=field)
+    try:
+        with tempfile.TemporaryFile(dir=folder):  # unnamed where the OS allows: nothing left behind
+            pass
+    except OSError as err:
+        raise KosnetError(
+            f"{option}: cannot create {target}: {err.strerror or err} (in {folder})", field=field
+        ) from None
+    return target
 
 
 def run(args: argparse.Namespace) -> int:
     from kosnet.decode.overlay import write_overlay
     from kosnet.decode.predictor import Predictor
+    from kosnet.errors import DataError, KosnetError
     from kosnet.schema.files import read_camera_file
     from kosnet.schema.jsonio import write_json_atomic
 
+    if Path(args.image).is_dir():
+        raise DataError(f"image: expected an image file, found a directory: {args.image}", field="image")
+    if args.overlay and Path(args.overlay).suffix.lower() != ".png":
+        raise KosnetError(
+            f"--overlay: expected a .png path (the overlay is written as PNG), found {args.overlay!r}",
+            field="overlay",
+        )
+    overlay = _check_output(args.overlay, "--overlay") if args.overlay else None
+    out = _check_output(args.out, "--out") if args.out else None
     camera = read_camera_file(args.camera)
     image = read_rgb(args.image)
     predictor = Predictor(
@@ -63,10 +102,11 @@ def run(args: argparse.Namespace) -> int:
 
         view = fd_covariance(view, image, {o.name: o for o in predictor.objects})
     doc = view.to_json()
-    if args.overlay:
-        write_overlay(Path(args.overlay), image, pred, predictor)
-    if args.out:
-        write_json_atomic(args.out, doc)
+    if overlay is not None:
+        write_overlay(overlay, image, pred, predictor)
+    if out is not None:
+        out.parent.mkdir(parents=True, exist_ok=True)  # as write_overlay does for --overlay
+        write_json_atomic(out, doc)
     else:
         print_json(doc)
     return 0

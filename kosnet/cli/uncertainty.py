@@ -39,6 +39,9 @@ from kosnet.uncertainty import (
 __all__ = ["add_arguments", "run", "parse_color"]
 
 _DEFAULT_BACKGROUND = "0.5,0.5,0.5"
+# The renders are supersampled up to 4x per side, and GL framebuffers stop at 16384 pixels; the
+# differences are averaged onto a 128-pixel grid anyway, so larger sizes would add nothing.
+MAX_FD_SIZE_PX = 4096
 
 
 def parse_color(text: str, field: str = "--background") -> tuple[float, float, float]:
@@ -91,7 +94,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fd-size",
         type=int,
         default=DEFAULT_GRID_PX,
-        help="render the differences at this many pixels on the longer side (0: the camera's own size)",
+        help=f"render the differences at this many pixels on the longer side, 8 to {MAX_FD_SIZE_PX} "
+        "(0: the camera's own size)",
     )
 
 
@@ -113,8 +117,10 @@ def _compute(args: argparse.Namespace) -> dict[str, Any]:
     obj = load_object(args.object, symmetry=args.symmetry, scale=args.scale)
     color = None if args.color is None else parse_color(args.color, "--color")
     background = parse_color(args.background)
-    if isinstance(args.fd_size, bool) or args.fd_size < 0 or 0 < args.fd_size < 8:
-        raise field_error(UncertaintyError, "--fd-size", "0 or an integer >= 8", args.fd_size)
+    fd_size = args.fd_size
+    if isinstance(fd_size, bool) or fd_size < 0 or 0 < fd_size < 8 or fd_size > MAX_FD_SIZE_PX:
+        expected = f"0 (the camera's size) or an integer in [8, {MAX_FD_SIZE_PX}]"
+        raise field_error(UncertaintyError, "--fd-size", expected, fd_size)
     kos = kos_from_pose(pose, camera, obj)  # validates: in front of the camera, outside the sphere
     objects = [SceneObject(obj, pose, color=color)]
     for i, (name, occ_pose_path) in enumerate(args.occluder):

@@ -10,7 +10,6 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, fields, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +30,7 @@ from kosnet.decode.zoom import (
 from kosnet.errors import DataError, KosnetError, RenderError, WeightsError, field_error
 from kosnet.geometry import CameraIntrinsics, gaussian_histogram, kos_from_pose
 from kosnet.geometry.bins import circular_bins, elevation_bins
+from kosnet.model.shipped import SHIPPED_WEIGHTS, resolve_weights
 from kosnet.objects import ObjectModel, load_object
 from kosnet.schema import Detection, View
 
@@ -47,33 +47,7 @@ __all__ = [
     "fd_covariance",
 ]
 
-SHIPPED_WEIGHTS = ("kosnet-small", "kosnet-kp7-small", "dope-small")
-"""Weights that ship inside the package (``kosnet/weights/NAME.safetensors`` + ``NAME.json``)."""
-
 DOPE_NOMINAL_STD_RAD = math.radians(3.0)
-
-
-def resolve_weights(name_or_path: str | Path) -> Path:
-    """A shipped weights name (``SHIPPED_WEIGHTS``) or a path -> the ``.safetensors`` path."""
-    key = str(name_or_path)
-    if key in SHIPPED_WEIGHTS:
-        path = Path(str(resources.files("kosnet") / "weights" / f"{key}.safetensors"))
-        if not path.is_file():
-            raise WeightsError(
-                f"weights: the shipped weights {key!r} are not in this installation ({path} is missing)",
-                field="weights",
-            )
-        return path
-    path = Path(key)
-    if path.is_dir():
-        path = path / "model.safetensors"
-    if not path.is_file():
-        raise WeightsError(
-            f"weights: {key!r} is neither a shipped name ({', '.join(SHIPPED_WEIGHTS)}) "
-            "nor a .safetensors file",
-            field="weights",
-        )
-    return path
 
 
 def validate_image(image: object, camera: CameraIntrinsics | None = None, field: str = "image") -> np.ndarray:

@@ -48,14 +48,19 @@ __all__ = [
 ]
 
 
+MAX_PRIOR_WEIGHT = 1e6
+MIN_PRIOR_SIGMA = 1e-6
+
+
 @dataclass(frozen=True)
 class EdgeRefineConfig:
     """The edge refinement of each detection's distance (off by default).
 
     Attributes:
         enabled: refine at all.
-        prior_weight: how strongly the network's distance is kept (0: the edges alone decide).
-        prior_sigma: the relative change of scale the prior is measured in.
+        prior_weight: how strongly the network's distance is kept (0: the edges alone decide), in
+            [0, 1e6].
+        prior_sigma: the relative change of scale the prior is measured in, in [1e-6, 1].
         max_change: scales are searched in [1 - max_change, 1 + max_change].
         steps: the number of scales searched (odd, so that 1 is one of them).
         supersample: the silhouette is rendered at this many times the image's resolution, for a
@@ -76,9 +81,11 @@ class EdgeRefineConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise field_error(KosnetError, "edge_refine.enabled", "true or false", self.enabled)
+        # The prior's penalty is prior_weight * ((s - 1) / prior_sigma)^2 times an image-gradient score:
+        # these bounds keep it finite (a weight of 1e6 already keeps the network's distance outright).
         limits = {
-            "prior_weight": (0.0, math.inf, True),
-            "prior_sigma": (0.0, 1.0, False),
+            "prior_weight": (0.0, MAX_PRIOR_WEIGHT, True),
+            "prior_sigma": (MIN_PRIOR_SIGMA, 1.0, True),
             "max_change": (0.0, 0.5, False),
             "blur_sigma_px": (0.0, 10.0, True),
             "min_inside": (0.0, 1.0, True),
@@ -87,8 +94,8 @@ class EdgeRefineConfig:
             v = getattr(self, name)
             ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
             if not ok or not (v >= lo if closed else v > lo) or v > hi:
-                bound = f">= {lo}" if closed else f"> {lo}"
-                expected = f"a finite number {bound} and <= {hi}"
+                bound = f">= {lo:g}" if closed else f"> {lo:g}"
+                expected = f"a finite number {bound} and <= {hi:g}"
                 raise field_error(KosnetError, f"edge_refine.{name}", expected, v)
             object.__setattr__(self, name, float(v))
         for name, lo in (("steps", 3), ("supersample", 1)):

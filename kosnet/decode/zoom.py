@@ -243,8 +243,15 @@ def roll_histograms(det: Detection, roll_deg: float) -> Detection:
     width = 360.0 / ip.size
     shift = round(float(roll_deg) / width)
     if abs(shift * width - float(roll_deg)) > 1e-9:
-        expected = f"multiples of the {width:g}-degree in-plane bin"
-        raise field_error(KosnetError, "zoom.rolls", expected, roll_deg)
+        # Name the roll as it is written (``--zoom ...,roll7`` looks at -7 and +7; whether it fits the
+        # bins does not depend on the sign), not as the -7 that happens to be looked at first.
+        size = abs(float(roll_deg))
+        magnitude = str(int(size)) if size.is_integer() else repr(size)
+        raise KosnetError(
+            f"zoom.rolls: expected rolls that are multiples of the {width:g}-degree in-plane bin, "
+            f"found roll{magnitude} (a turn of {magnitude} degrees)",
+            field="zoom.rolls",
+        )
     return replace(det, inplane_x_hist=np.roll(ip, -shift).copy())
 
 

@@ -134,8 +134,14 @@ def load_imagenet_backbone(backbone: Backbone, path: str | Path) -> None:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises several types for unreadable/unsafe files
+        # Some carry no text (an empty file gives a bare EOFError), some several lines: name the type
+        # and keep the first line so that the message stays one line with a reason.
+        lines = str(exc).strip().splitlines()
+        detail = f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
         raise WeightsError(
-            f"backbone_weights: cannot read {path} safely: {exc}", field="backbone_weights"
+            f"backbone_weights: cannot read {path} safely: not a torch state-dict file, or a corrupted, "
+            f"truncated or unsafe one ({detail})",
+            field="backbone_weights",
         ) from exc
     if isinstance(state, dict) and "state_dict" in state and isinstance(state["state_dict"], dict):
         state = state["state_dict"]

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from kosnet.errors import WeightsError, field_error
-from kosnet.model.config import CONFIGS
+from kosnet.model.config import CONFIGS, STRIDE
 
 __all__ = ["save_weights", "load_weights", "read_weights_meta", "atomic_write", "sha256_file", "META_KEYS"]
 
@@ -220,8 +220,10 @@ def _check_meta(meta: dict, side: Path) -> None:
     if not isinstance(objects, list) or not objects or not all(isinstance(o, str) and o for o in objects):
         raise bad("objects", "a non-empty list of object names")
     size = meta["input_size"]
-    if not isinstance(size, list) or len(size) != 2 or not all(positive_int(v) for v in size):
-        raise bad("input_size", "[W, H], two positive integers")
+    # Images are letterboxed to W x H before the network, which takes multiples of its stride only.
+    fits = isinstance(size, list) and len(size) == 2 and all(positive_int(v) for v in size)
+    if not fits or any(v % STRIDE for v in size):
+        raise bad("input_size", f"[W, H], two positive multiples of {STRIDE}")
     bins = meta["bins"]
     if not isinstance(bins, dict) or not all(positive_int(v) for v in bins.values()):
         raise bad("bins", "an object of positive bin counts")

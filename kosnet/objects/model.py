@@ -205,6 +205,42 @@ def _validate_raw(mesh: trimesh.Trimesh, source: str, scale: float) -> None:
         )
 
 
+_STL_HEADER_BYTES = 84  # 80-byte header + uint32 triangle count
+_STL_TRIANGLE_BYTES = 50  # normal + 3 vertices (12 float32) + uint16 attribute
+
+
+def _check_stl(path: Path, key: str) -> None:
+    """Reject a binary STL whose length does not match its triangle count (84 + 50 n bytes).
+
+    trimesh retries such a file as ASCII STL and fails with an unrelated reason, so say here that the
+    file is truncated (or has trailing bytes). A text STL (starting with ``solid``) is left to trimesh.
+    """
+    try:
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            head = f.read(_STL_HEADER_BYTES)
+    except OSError as err:
+        reason = err.strerror or str(err)
+        raise ObjectError(f"object: cannot read mesh {key!r}: {reason}", field="object") from None
+    if head.lstrip().lower().startswith(b"solid"):
+        return  # ASCII STL, or a binary one whose header starts with "solid": trimesh tells them apart
+    if size < _STL_HEADER_BYTES:
+        raise ObjectError(
+            f"object: cannot read mesh {key!r}: not a valid STL: {size} bytes is shorter than the "
+            f"{_STL_HEADER_BYTES}-byte binary header",
+            field="object",
+        )
+    n_triangles = int(np.frombuffer(head[80:84], dtype="<u4")[0])
+    expected = _STL_HEADER_BYTES + _STL_TRIANGLE_BYTES * n_triangles
+    if size != expected:
+        what = "truncated" if size < expected else f"{size - expected} bytes past the last triangle"
+        raise ObjectError(
+            f"object: cannot read mesh {key!r}: not a valid STL: {what} (the header declares "
+            f"{n_triangles} triangles, i.e. {expected} bytes, the file has {size})",
+            field="object",
+        )
+
+
 def load_object(
     name_or_path: str | Path, *, symmetry: Symmetry | str | None = None, scale: float = 1.0
 ) -> ObjectModel:
@@ -240,10 +276,20 @@ def load_object(
         )
     if not path.is_file():
         raise ObjectError(f"object: mesh file {key!r} does not exist", field="object")
+    if path.suffix.lower() == ".stl":
+        _check_stl(path, key)
     try:
         # process=False first: trimesh's processing silently drops NaN / infinite vertices (and the
         # faces that use them), and warns on overflowing coordinates, so check the raw file first.
         loaded = trimesh.load(path, force="mesh", process=False)
+    except ImportError:
+        # trimesh reaches for an optional text-encoding detector when a file is neither valid binary
+        # nor UTF-8 text; the missing module is not the user's problem, the corrupt file is.
+        raise ObjectError(
+            f"object: cannot read mesh {key!r}: not a valid {path.suffix.lstrip('.').upper()} file "
+            "(corrupt or truncated data)",
+            field="object",
+        ) from None
     except Exception as err:  # noqa: BLE001 - trimesh raises many types for bad files
         raise ObjectError(f"object: cannot read mesh {key!r}: {err}", field="object") from None
     if not isinstance(loaded, trimesh.Trimesh):

@@ -305,6 +305,14 @@ def _run(args: argparse.Namespace) -> int:
     from kosnet.model.weights import read_weights_meta
     from kosnet.train.loop import train
 
+    if args.rerun is not None:  # before any work: the recording is otherwise published only at the end
+        from fusion.rerun_viz import check_recording_path
+
+        check_recording_path(args.rerun, option="--rerun")
+    if args.init:  # a shipped name (as predict, eval and demo take), a run folder or a file
+        from kosnet.model.shipped import resolve_weights
+
+        args.init = str(resolve_weights(args.init, field="--init"))
     init_meta = read_weights_meta(args.init) if args.init else None
     model_config = args.config or (init_meta or {}).get("config", "small")
     arch = args.arch or (init_meta or {}).get("arch", "kosnet-kp2")
@@ -314,7 +322,7 @@ def _run(args: argparse.Namespace) -> int:
         input_size = tuple(init_meta["input_size"])
     else:
         input_size = DEFAULT_INPUT_SIZE[model_config]
-    objects: Any = tuple(o for o in args.objects.split(",") if o) if args.objects else None
+    objects: Any = tuple(o.strip() for o in args.objects.split(",") if o.strip()) if args.objects else None
     if objects is None and init_meta:
         objects = tuple(init_meta["objects"])
     dataset = BopKosDataset(

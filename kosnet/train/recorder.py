@@ -53,7 +53,7 @@ class TrainingRecorder:
             raise field_error(KosnetError, "rerun_every", "an integer >= 1", every)
         self.objects = tuple(objects)
         self.every = every
-        self._log = RerunLogger(open_recording("kosnet-train", save=path), save=path)
+        self._log = RerunLogger(open_recording("kosnet-train", save=path, option="rerun"), save=path)
 
     def step(
         self,

@@ -1,6 +1,7 @@
 """`kosnet predict` and `kosnet eval` end to end with the shipped weights on rendered data."""
 
 import json
+import warnings
 
 import cv2
 import numpy as np
@@ -111,3 +112,29 @@ def test_zoom_flag_turns_second_looks_on_and_off_and_bad_values_are_one_line_err
         assert main([*argv, "--zoom", bad]) == 2
         err = capsys.readouterr().err.strip()
         assert err.count("\n") == 0 and "zoom" in err, err
+    # a roll off the 5-degree in-plane bins is named as typed (roll7), not as the -7 looked at first
+    assert main([*argv, "--zoom", "1.5,roll7"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "zoom.rolls" in err and "found roll7 " in err and "-7" not in err, err
+
+
+def test_edge_refine_weights_that_would_overflow_are_one_line_errors(tmp_path, capsys):
+    mug = load_object("mug")
+    _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), mug)
+    image, cam = tmp_path / "view.png", tmp_path / "cam.json"
+    cv2.imwrite(str(image), views[0].rgb[..., ::-1])
+    cam.write_text(json.dumps(views[0].camera.to_json()))
+    argv = ["predict", str(image), "--camera", str(cam), "--object", "mug"]
+    # the prior's penalty overflowed (a RuntimeWarning on stderr, exit 0) before
+    for bad in ("1e308", "1e7"):
+        assert main([*argv, "--edge-refine", bad]) == 2
+        captured = capsys.readouterr()
+        expected = f"--edge-refine: expected auto, off or a prior weight in [0, 1e+06], found '{bad}'"
+        assert captured.err.strip() == f"kosnet predict: error: {expected}"
+        assert captured.out == ""
+    # the largest weight allowed runs clean: no warning reaches stderr
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        assert main([*argv, "--edge-refine", "1e6"]) == 0
+    captured = capsys.readouterr()
+    assert captured.err == "" and json.loads(captured.out)["detections"]

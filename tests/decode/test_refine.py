@@ -128,6 +128,9 @@ def test_an_outline_mostly_outside_the_image_keeps_the_distance():
         ({"prior_weight": -0.1}, "edge_refine.prior_weight"),
         ({"prior_weight": math.nan}, "edge_refine.prior_weight"),
         ({"prior_sigma": 0.0}, "edge_refine.prior_sigma"),
+        ({"prior_weight": 1e308}, "edge_refine.prior_weight"),  # overflowed the prior's penalty
+        ({"prior_weight": 1.0000001e6}, "edge_refine.prior_weight"),
+        ({"prior_sigma": 1e-300}, "edge_refine.prior_sigma"),
         ({"max_change": 0.9}, "edge_refine.max_change"),
         ({"steps": 80}, "edge_refine.steps"),
         ({"steps": 2.5}, "edge_refine.steps"),
@@ -140,6 +143,20 @@ def test_bad_refine_settings_name_the_field(kwargs, field):
     with pytest.raises(KosnetError) as err:
         EdgeRefineConfig(**kwargs)
     assert err.value.field == field
+
+
+def test_the_largest_prior_keeps_the_distance_without_overflow():
+    from kosnet.decode.refine import choose_scale
+
+    weakest = EdgeRefineConfig(enabled=True, prior_weight=1e6, prior_sigma=1e-6, max_change=0.5, steps=1001)
+    scales = weakest.scales
+    scores = 1e3 * (1.0 + np.cos(8.0 * (scales - 1.2)))  # peaks away from 1: only the prior keeps 1
+    with np.errstate(all="raise"):
+        assert choose_scale(scores, scales, weakest.prior_weight, weakest.prior_sigma) == 1.0
+        assert choose_scale(scores, scales, 0.0, weakest.prior_sigma) != 1.0
+    expected = r"edge_refine.prior_weight: expected a finite number >= 0 and <= 1e\+06"
+    with pytest.raises(KosnetError, match=expected):
+        EdgeRefineConfig(prior_weight=1e308)
 
 
 def test_the_predictor_refines_the_shipped_networks_distance(tmp_path):

@@ -494,6 +494,12 @@ def test_a_rolled_look_keeps_the_viewpoint_and_turns_the_inplane_angle(seed):
     with pytest.raises(KosnetError) as err:
         roll_histograms(det, 12.0)  # not a whole number of 5-degree bins
     assert err.value.field == "zoom.rolls"
+    # --zoom roll7 looks at -7 first: the message names the roll as typed, never the -7 looked at
+    for roll, typed in ((-7.0, "roll7"), (7.0, "roll7"), (-12.345678, "roll12.345678")):
+        with pytest.raises(KosnetError, match="multiples of the 5-degree in-plane bin") as err:
+            roll_histograms(det, roll)
+        assert str(err.value).endswith(f"found {typed} (a turn of {typed[4:]} degrees)")
+        assert "-" not in str(err.value).split("found")[1]
 
 
 def test_parse_zoom_reads_rolls_and_bad_rolls_name_the_field():

@@ -271,6 +271,35 @@ def test_calibration_settings_are_validated_by_name():
     assert Calibration(temperature=np.float32(2.0)).temperature == 2.0
 
 
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [("temperature", 1e-300), ("temperature", 1e-7), ("temperature", 1e6), ("temperature", 1e300),
+     ("center", 1e6), ("inplane_x", 1e300)],
+)
+def test_calibrations_whose_arithmetic_would_overflow_are_refused(name, value):
+    from fusion import Calibration
+
+    low = "1e-06" if name == "temperature" else "0"
+    expected = rf"^calibration.{name}: expected a finite number >= {low} and < 1e\+06, found"
+    with pytest.raises(KosnetError, match=expected):
+        Calibration(**{name: value})
+
+
+def test_the_most_extreme_calibrations_allowed_fuse_without_runtime_warnings(mug):
+    import warnings
+
+    from fusion import Calibration
+
+    scene = simulate_scene(mug, 4, np.random.default_rng(4000), outlier_views=(3,))
+    sharpest = Calibration(temperature=1e-6, center=999999.0, north=999999.0, radius=999999.0,
+                           elevation=999999.0, azimuth=999999.0, inplane_x=999999.0)
+    for cal in (sharpest, Calibration(temperature=999999.0)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", RuntimeWarning)  # temperature 1e-300 overflowed here
+            est = fuse(scene.views, config=FusionConfig(calibration=cal))["mug"]
+        assert np.all(np.isfinite(est.world_from_object))
+
+
 def test_custom_objects_and_noise_levels(mug):
     rng = np.random.default_rng(12)
     noise = NoiseLevels(center_px=0.5, radius_px=0.3, north_px=0.7, angle_rad=2 * DEG)

@@ -1,9 +1,19 @@
 """Rerun logging writes real recordings; read them back and check entities and values."""
 
+import os
+from pathlib import Path
+
 import numpy as np
 import pytest
 
-from fusion.rerun_viz import RerunLogger, covariance_ellipsoid, default_blueprint, open_recording
+from fusion.rerun_viz import (
+    RerunLogger,
+    check_recording_path,
+    covariance_ellipsoid,
+    default_blueprint,
+    open_recording,
+)
+from kosnet.errors import KosnetError
 from kosnet.objects import load_object
 from tests.helpers import default_camera
 from tests.rrd import read_column, read_entities
@@ -62,3 +72,56 @@ def test_covariance_ellipsoid_axes():
     half, quat = covariance_ellipsoid(C, n_sigma=1.0)
     assert sorted(half) == pytest.approx([1.0, 2.0, 3.0])
     assert np.linalg.norm(quat) == pytest.approx(1.0)
+
+
+def _bad_recording_paths(tmp_path):
+    (tmp_path / "adir").mkdir()
+    (tmp_path / "afile").write_bytes(b"")
+    (tmp_path / "stale.rrd.partial").mkdir()
+    cases = [
+        (tmp_path / "adir", "found a directory"),
+        (tmp_path / "afile" / "x.rrd", "is not a folder"),
+        (tmp_path / "afile" / "deeper" / "x.rrd", "is not a folder"),
+        (tmp_path / "stale.rrd", "found a directory"),
+    ]
+    if os.path.isdir("/proc/self"):  # a folder that refuses new files even to root
+        cases.append((Path("/proc/kosnet_test_recording.rrd"), "cannot create"))
+    return cases
+
+
+def test_a_recording_path_that_cannot_be_published_is_refused_up_front(tmp_path):
+    for path, problem in _bad_recording_paths(tmp_path):
+        before = sorted(tmp_path.rglob("*"))
+        with pytest.raises(KosnetError, match=f"^--rerun: .*{problem}") as info:
+            check_recording_path(path, option="--rerun")
+        assert info.value.field == "rerun" and "\n" not in str(info.value)
+        with pytest.raises(KosnetError, match=f"^save: .*{problem}"):
+            open_recording("test", save=path)  # the library refuses it too, never Rerun's RuntimeError
+        assert sorted(tmp_path.rglob("*")) == before, path
+    good = tmp_path / "new" / "folders" / "run.rrd"  # missing folders are created when it opens
+    assert check_recording_path(good) == good and not (tmp_path / "new").exists()
+
+
+def test_discard_removes_the_unpublished_recording(tmp_path):
+    import rerun as rr
+
+    path = tmp_path / "demo.rrd"
+    log = RerunLogger(open_recording("test", save=path), save=path)
+    log.rec.log("world/points", rr.Points3D(np.zeros((3, 3))))
+    assert (tmp_path / "demo.rrd.partial").is_file()
+    log.discard()
+    assert not log.enabled and list(tmp_path.iterdir()) == []
+    assert log.close() is None  # nothing left to publish
+
+
+def test_close_that_cannot_publish_removes_the_partial_file_and_names_the_target(tmp_path):
+    import rerun as rr
+
+    path = tmp_path / "demo.rrd"
+    log = RerunLogger(open_recording("test", save=path), save=path)
+    log.rec.log("world/points", rr.Points3D(np.zeros((3, 3))))
+    path.mkdir()  # appears while the run records: the rename onto it fails
+    with pytest.raises(OSError) as info:
+        log.close()
+    assert info.value.filename == str(path)
+    assert not (tmp_path / "demo.rrd.partial").exists() and path.is_dir()

@@ -154,6 +154,23 @@ def test_imagenet_backbone_errors(tmp_path):
         load_imagenet_backbone(backbone, wrong)
 
 
+@pytest.mark.parametrize(
+    ("content", "exc_name"), [(b"", "EOFError"), (b"hello world\n", "KeyError"), (b"\x80\x02junk", "error")]
+)
+def test_unreadable_backbone_weights_give_a_reason(tmp_path, content, exc_name):
+    # an empty file makes torch raise a bare EOFError(): the message must still say why
+    bad = tmp_path / "afile"
+    bad.write_bytes(content)
+    expected = "backbone_weights: cannot read .* safely: not a torch state-dict"
+    with pytest.raises(WeightsError, match=expected) as info:
+        load_imagenet_backbone(Backbone(SMALL.backbone_widths, ()), bad)
+    message = str(info.value)
+    assert info.value.field == "backbone_weights"
+    assert "\n" not in message
+    assert message.endswith(")") and not message.endswith("()")
+    assert f"({exc_name}" in message
+
+
 def test_flop_count_matches_torch_counter():
     net = build("kosnet-kp2", "small").eval()
     ours = count_flops(net, (64, 48))

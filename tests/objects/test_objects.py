@@ -88,6 +88,40 @@ def test_bad_meshes_are_rejected(tmp_path):
         load_object("mug", scale=-1.0)
 
 
+def test_corrupt_mesh_files_are_reported_as_corrupt_not_as_a_missing_module(tmp_path):
+    good = tmp_path / "part.stl"
+    trimesh.creation.box(extents=(0.1, 0.05, 0.03)).export(good)
+    data = good.read_bytes()
+    assert len(data) == 84 + 50 * 12  # binary STL
+    truncated = tmp_path / "trunc.stl"
+    truncated.write_bytes(data[: len(data) // 2])
+    expected = r"not a valid STL: truncated .*12 triangles.*684 bytes.*342"
+    with pytest.raises(ObjectError, match=expected) as info:
+        load_object(truncated)
+    assert "module" not in str(info.value)
+    short = tmp_path / "short.stl"
+    short.write_bytes(b"\x00" * 40)
+    with pytest.raises(ObjectError, match="not a valid STL: 40 bytes is shorter than the 84-byte"):
+        load_object(short)
+    # a binary header that starts with "solid" sends trimesh down its text path, which needs an
+    # optional encoding detector for non-UTF-8 bytes: still a corrupt file, never a missing module
+    solid_trunc = tmp_path / "solid_trunc.stl"
+    solid_trunc.write_bytes(b"solid binary" + data[12:342])
+    with pytest.raises(ObjectError, match="not a valid STL file") as info:
+        load_object(solid_trunc)
+    assert "module" not in str(info.value)
+    bad_text = tmp_path / "bad.obj"
+    bad_text.write_bytes(b"v 0 0 0\n\xff\xfe\xfa garbage\n")
+    with pytest.raises(ObjectError, match="not a valid OBJ file") as info:
+        load_object(bad_text)
+    assert "module" not in str(info.value)
+    ascii_stl = tmp_path / "ascii.stl"
+    trimesh.creation.box(extents=(0.1, 0.05, 0.03)).export(ascii_stl, file_type="stl_ascii")
+    assert ascii_stl.read_bytes().startswith(b"solid")
+    np.testing.assert_allclose(load_object(ascii_stl).extents, [0.1, 0.05, 0.03])
+    np.testing.assert_allclose(load_object(good).extents, [0.1, 0.05, 0.03])
+
+
 def test_points_are_deterministic_and_on_the_surface():
     mug = load_object("mug")
     a, b = mug.points(500, seed=1), mug.points(500, seed=1)

@@ -694,7 +694,12 @@ simple("train/zero-snapshot-every", _train_args("--snapshot-every", "0"), "snaps
 simple("train/unknown-object", _train_args("--objects", "teapot"), "objects", "teapot")
 simple("train/unknown-loss-head", _train_args("--loss-weight", "nose=1"), "loss_weights", "nose")
 simple("train/loss-weight-not-a-number", _train_args("--loss-weight", "azimuth=lots"), "loss_weight")
-simple("train/missing-init", lambda c: _train(c, None, "--init", str(c.root / "none.safetensors")), "weights")
+simple(
+    "train/missing-init",
+    lambda c: _train(c, None, "--init", str(c.root / "none.safetensors")),
+    "--init",
+    "none.safetensors",
+)
 simple("train/unknown-arch", _train_args("--arch", "resnet"), "--arch")
 simple(
     "eval/max-images-zero",

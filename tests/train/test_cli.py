@@ -145,12 +145,22 @@ def test_init_supplies_arch_config_objects_and_size(tmp_path, fake_dataset, caps
     assert f"trained kosnet-kp7/small in {used} to step 1" in capsys.readouterr().out
 
 
+def test_init_takes_a_shipped_name_like_predict_eval_and_demo(tmp_path, fake_dataset, capsys):
+    argv = ["--data", "d", "--out", str(tmp_path / "o"), "--init", "kosnet-small", "--steps", "1"]
+    argv += ["--batch-size", "2", "--input-size", "32x32", "--precision", "fp32", "--no-progress", "--json"]
+    assert cli.run(_parse(argv)) == 0, capsys.readouterr().err
+    call = fake_dataset[-1]
+    assert call["arch"] == "kosnet-kp2" and call["objects"] == ("mug", "plate")  # from its sidecar
+    meta = json.loads((tmp_path / "o" / "model.json").read_text())
+    assert meta["train_config"]["init"].endswith("kosnet/weights/kosnet-small.safetensors")
+
+
 @pytest.mark.parametrize(
     "extra, message",
     [
         (["--input-size", "30x30"], "input_size"),
         (["--loss-weight", "azimuth"], "loss_weight"),
-        (["--init", "missing.safetensors"], "weights"),
+        (["--init", "missing.safetensors"], "--init: 'missing.safetensors' is neither a shipped name"),
         (["--lr", "-1"], "lr"),
     ],
 )
@@ -235,3 +245,14 @@ def test_snapshot_every_reaches_the_run(tmp_path, fake_dataset, capsys):
     assert sorted(f.name for f in out.glob("model_step*.safetensors")) == ["model_step000002.safetensors"]
     meta = json.loads((out / "model_step000002.json").read_text())
     assert meta["metrics"]["steps"] == 2 and meta["snapshot_of_steps"] == 3
+
+
+def test_objects_with_spaces_after_the_commas_are_read_as_render_reads_them(tmp_path, fake_dataset, capsys):
+    from kosnet.data.generator import parse_objects
+
+    argv = ["--data", "d", "--out", str(tmp_path / "o"), "--steps", "1", "--batch-size", "2"]
+    argv += ["--input-size", "32x32", "--no-progress", "--json", "--objects", " mug, plate ,"]
+    assert cli.run(_parse(argv)) == 0, capsys.readouterr().err  # was "found ' plate'"
+    assert fake_dataset[-1]["objects"] == ("mug", "plate") == parse_objects(" mug, plate ,")
+    meta = json.loads((tmp_path / "o" / "model.json").read_text())
+    assert meta["objects"] == ["mug", "plate"]

@@ -93,6 +93,17 @@ def test_large_camera_is_rendered_at_the_fd_size(files, capsys):
     assert 1.0 <= doc["angle_stds_deg"]["azimuth"] <= 10.0
 
 
+@pytest.mark.parametrize("size", ["100000", "4097", "3", "-1"])
+def test_fd_size_out_of_range_names_the_option_not_the_camera(files, capsys, size):
+    _, pose, cam = files
+    assert main(["uncertainty", "--object", "mug", "--pose", pose, "--camera", cam, "--fd-size", size]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (
+        "kosnet uncertainty: error: --fd-size: expected 0 (the camera's size) or an integer in [8, 4096], "
+        f"found {size}"
+    )
+
+
 def test_outside_the_image_warns_on_stderr(files, capsys):
     tmp, _, cam = files
     pose = MUG_VISIBLE.copy()
