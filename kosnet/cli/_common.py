@@ -47,6 +47,8 @@ def read_rgb(path: str | Path) -> np.ndarray:
     import cv2
 
     p = Path(path)
+    if p.is_dir():
+        raise DataError(f"image: expected an image file, found a directory: {p}", field="image")
     if not p.is_file():
         raise DataError(f"image: {p} does not exist", field="image")
     img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
