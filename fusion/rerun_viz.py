@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,28 +59,13 @@ def check_recording_path(save: str | Path, *, option: str = "save") -> Path:
         KosnetError: ``--rerun: expected a .rrd file, found a directory: runs/a``, and the like.
     """
     from kosnet.errors import KosnetError
+    from kosnet.schema.jsonio import check_output_path
 
-    path = Path(save)
-    field = option.lstrip("-").replace("-", "_")
-
-    def refuse(problem: str) -> KosnetError:
-        return KosnetError(f"{option}: {problem}", field=field)
-
+    path = check_output_path(save, option, what="a .rrd file")
     partial = Path(str(path) + ".partial")
-    for p in (path, partial):
-        if p.is_dir():
-            raise refuse(f"expected a .rrd file, found a directory: {p}")
-    folder = next((p for p in (path.parent, *path.parent.parents) if p.exists()), None)
-    if folder is None:  # only when the working directory itself is gone
-        raise refuse(f"no existing folder above {path}")
-    if not folder.is_dir():
-        raise refuse(f"{folder} is not a folder, so {path} cannot be created")
-    try:
-        # An unnamed file where the OS supports one (O_TMPFILE): nothing is left behind, even by a kill.
-        with tempfile.TemporaryFile(dir=folder):
-            pass
-    except OSError as err:
-        raise refuse(f"cannot create {path}: {err.strerror or err} (in {folder})") from None
+    if partial.is_dir():
+        field = option.lstrip("-").replace("-", "_")
+        raise KosnetError(f"{option}: expected a .rrd file, found a directory: {partial}", field=field)
     return path
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
 from kosnet.cli._common import (
@@ -51,44 +50,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the document as JSON (the default)")
 
 
-def _check_output(path: str, option: str) -> Path:
-    """``path`` as a Path if a file can be written there (its missing folders created); else a
-    :class:`KosnetError` naming ``option``. Called for every output before any work or write."""
-    from kosnet.errors import KosnetError
-
-    target = Path(path)
-    field = option.lstrip("-")
-    if target.is_dir():
-        raise KosnetError(f"{option}: expected a file path, found a directory: {target}", field=field)
-    folder = next((f for f in (target.parent, *target.parent.parents) if f.exists()), Path("."))
-    if not folder.is_dir():
-        raise KosnetError(f"{option}: {folder} is not a folder, so {target} cannot be created", field=field)
-    try:
-        with tempfile.TemporaryFile(dir=folder):  # unnamed where the OS allows: nothing left behind
-            pass
-    except OSError as err:
-        raise KosnetError(
-            f"{option}: cannot create {target}: {err.strerror or err} (in {folder})", field=field
-        ) from None
-    return target
-
-
 def run(args: argparse.Namespace) -> int:
     from kosnet.decode.overlay import write_overlay
     from kosnet.decode.predictor import Predictor
-    from kosnet.errors import DataError, KosnetError
+    from kosnet.errors import KosnetError
     from kosnet.schema.files import read_camera_file
-    from kosnet.schema.jsonio import write_json_atomic
+    from kosnet.schema.jsonio import check_output_path, write_json_atomic
 
-    if Path(args.image).is_dir():
-        raise DataError(f"image: expected an image file, found a directory: {args.image}", field="image")
     if args.overlay and Path(args.overlay).suffix.lower() != ".png":
         raise KosnetError(
             f"--overlay: expected a .png path (the overlay is written as PNG), found {args.overlay!r}",
             field="overlay",
         )
-    overlay = _check_output(args.overlay, "--overlay") if args.overlay else None
-    out = _check_output(args.out, "--out") if args.out else None
+    overlay = check_output_path(args.overlay, "--overlay") if args.overlay else None
+    out = check_output_path(args.out, "--out") if args.out else None
     camera = read_camera_file(args.camera)
     image = read_rgb(args.image)
     predictor = Predictor(

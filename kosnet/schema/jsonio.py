@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from kosnet.errors import SchemaError, field_error
+from kosnet.errors import KosnetError, SchemaError, field_error
 from kosnet.schema.validation import _Raw, join_field
 
 __all__ = [
@@ -29,6 +29,7 @@ __all__ = [
     "dumps",
     "write_bytes_atomic",
     "write_json_atomic",
+    "check_output_path",
 ]
 
 
@@ -139,6 +140,35 @@ def to_jsonable(obj: Any, field: str = "") -> Any:
 def dumps(obj: Any, *, indent: int | None = None, sort_keys: bool = False) -> str:
     """Serialise to standard JSON text (see :func:`to_jsonable`); floats round-trip exactly."""
     return json.dumps(to_jsonable(obj), indent=indent, sort_keys=sort_keys, allow_nan=False)
+
+
+def check_output_path(path: str | os.PathLike[str], option: str, what: str = "a file path") -> Path:
+    """``path`` as a Path if a file can be created there (missing folders are created by the writer);
+    else a one-line :class:`KosnetError` naming ``option`` (``--out``, ``--rerun``). Call it before
+    long work, so that a run that could not write its result fails at once.
+
+    Refused: a directory at ``path``, a nearest existing parent that is a file, and a folder that
+    takes no new files (probed with an unnamed temporary file, so nothing is left behind).
+    """
+    target = Path(path)
+    field = option.lstrip("-").replace("-", "_")
+
+    def refuse(problem: str) -> KosnetError:
+        return KosnetError(f"{option}: {problem}", field=field)
+
+    if target.is_dir():
+        raise refuse(f"expected {what}, found a directory: {target}")
+    folder = next((f for f in (target.parent, *target.parent.parents) if f.exists()), None)
+    if folder is None:  # only when the working directory itself is gone
+        raise refuse(f"no existing folder above {target}")
+    if not folder.is_dir():
+        raise refuse(f"{folder} is not a folder, so {target} cannot be created")
+    try:
+        with tempfile.TemporaryFile(dir=folder):  # O_TMPFILE where supported: nothing left, even by a kill
+            pass
+    except OSError as err:
+        raise refuse(f"cannot create {target}: {err.strerror or err} (in {folder})") from None
+    return target
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> None:

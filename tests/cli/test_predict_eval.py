@@ -95,12 +95,17 @@ def test_eval_reports_every_field_on_a_tiny_dataset(tmp_path, capsys):
     assert "median errors of matched instances" in capsys.readouterr().out
 
 
-def test_zoom_flag_turns_second_looks_on_and_off_and_bad_values_are_one_line_errors(tmp_path, capsys):
-    mug = load_object("mug")
-    _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), mug)
+def _demo_view_files(tmp_path):
+    """The first demo view of a mug (160x160, no distractors) as an image file and a camera file."""
+    _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), load_object("mug"))
     image, cam = tmp_path / "view.png", tmp_path / "cam.json"
     cv2.imwrite(str(image), views[0].rgb[..., ::-1])
     cam.write_text(json.dumps(views[0].camera.to_json()))
+    return image, cam
+
+
+def test_zoom_flag_turns_second_looks_on_and_off_and_bad_values_are_one_line_errors(tmp_path, capsys):
+    image, cam = _demo_view_files(tmp_path)
     argv = ["predict", str(image), "--camera", str(cam), "--object", "mug", "--weights", "kosnet-kp7-small"]
     docs = {}
     for zoom in ("off", "1.5"):
@@ -119,11 +124,7 @@ def test_zoom_flag_turns_second_looks_on_and_off_and_bad_values_are_one_line_err
 
 
 def test_edge_refine_weights_that_would_overflow_are_one_line_errors(tmp_path, capsys):
-    mug = load_object("mug")
-    _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), mug)
-    image, cam = tmp_path / "view.png", tmp_path / "cam.json"
-    cv2.imwrite(str(image), views[0].rgb[..., ::-1])
-    cam.write_text(json.dumps(views[0].camera.to_json()))
+    image, cam = _demo_view_files(tmp_path)
     argv = ["predict", str(image), "--camera", str(cam), "--object", "mug"]
     # the prior's penalty overflowed (a RuntimeWarning on stderr, exit 0) before
     for bad in ("1e308", "1e7"):
