@@ -64,6 +64,11 @@ def run(args: argparse.Namespace) -> int:
         )
     overlay = check_output_path(args.overlay, "--overlay") if args.overlay else None
     out = check_output_path(args.out, "--out") if args.out else None
+    if overlay is not None and out is not None and overlay.resolve() == out.resolve():
+        raise KosnetError(
+            f"--out and --overlay name the same file ({args.out!r}): the JSON would overwrite the PNG",
+            field="out",
+        )
     camera = read_camera_file(args.camera)
     image = read_rgb(args.image)
     predictor = Predictor(

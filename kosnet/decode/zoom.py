@@ -39,10 +39,11 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
-from kosnet.errors import KosnetError, field_error
+from kosnet.errors import KosnetError, check_real, field_error
 from kosnet.schema import Detection
 
 __all__ = [
@@ -56,6 +57,16 @@ __all__ = [
     "mirror_histograms",
     "roll_histograms",
 ]
+
+
+def _float_tuple(field: str, values: Any, expected: str) -> tuple[float, ...]:
+    """``values`` as a tuple of floats (each checked by the caller); a string or a scalar is refused."""
+    try:
+        if isinstance(values, (str, bytes)):
+            raise TypeError
+        return tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise field_error(KosnetError, field, expected, values) from None
 
 
 @dataclass(frozen=True)
@@ -91,33 +102,19 @@ class ZoomConfig:
     rolls: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
-        try:
-            if isinstance(self.zooms, (str, bytes)):
-                raise TypeError
-            zooms = tuple(float(z) for z in self.zooms)
-        except (TypeError, ValueError):
-            raise field_error(KosnetError, "zoom.zooms", "a list of magnifications > 1", self.zooms) from None
+        zooms = _float_tuple("zoom.zooms", self.zooms, "a list of magnifications > 1")
         for k, z in enumerate(zooms):
             if not math.isfinite(z) or z <= 1.0 or z > 8.0:
                 raise field_error(KosnetError, f"zoom.zooms[{k}]", "a magnification in (1, 8]", z)
         object.__setattr__(self, "zooms", zooms)
         for name, lo in (("max_radius_px", 1.0), ("min_gain", 1.0), ("gate_cells", 0.0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < lo:
-                raise field_error(KosnetError, f"zoom.{name}", f"a finite number >= {lo}", v)
-            object.__setattr__(self, name, float(v))
-        p = self.hist_power
-        if isinstance(p, bool) or not isinstance(p, (int, float)) or not math.isfinite(p) or p <= 0:
-            raise field_error(KosnetError, "zoom.hist_power", "a finite number > 0", p)
-        object.__setattr__(self, "hist_power", float(p))
+            value = check_real(KosnetError, f"zoom.{name}", getattr(self, name), at_least=lo)
+            object.__setattr__(self, name, value)
+        power = check_real(KosnetError, "zoom.hist_power", self.hist_power, above=0)
+        object.__setattr__(self, "hist_power", power)
         if not isinstance(self.mirror, bool):
             raise field_error(KosnetError, "zoom.mirror", "true or false", self.mirror)
-        try:
-            if isinstance(self.rolls, (str, bytes)):
-                raise TypeError
-            rolls = tuple(float(r) for r in self.rolls)
-        except (TypeError, ValueError):
-            raise field_error(KosnetError, "zoom.rolls", "a list of angles in degrees", self.rolls) from None
+        rolls = _float_tuple("zoom.rolls", self.rolls, "a list of angles in degrees")
         for k, r in enumerate(rolls):
             if not math.isfinite(r) or r == 0.0 or abs(r) >= 180.0:
                 expected = "a nonzero angle in (-180, 180) degrees"

@@ -60,6 +60,11 @@ def test_out_creates_its_missing_folders_like_overlay(tmp_path, inputs, capsys):
         ),
         (
             lambda t: None,
+            ["--overlay", "{t}/same.png", "--out", "{t}/./same.png"],
+            "--out and --overlay name the same file ('{t}/./same.png'): the JSON would overwrite the PNG",
+        ),
+        (
+            lambda t: None,
             ["--overlay", "{t}/ov.jpg"],
             "--overlay: expected a .png path (the overlay is written as PNG), found '{t}/ov.jpg'",
         ),
