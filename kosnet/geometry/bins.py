@@ -96,7 +96,7 @@ class AngleBins:
         return k if k.ndim else int(k)
 
     def delta(self, a: np.ndarray | float, b: np.ndarray | float) -> np.ndarray:
-        """a - b, wrapped to (-span/2, span/2] when circular."""
+        """a - b, wrapped to [-span/2, span/2) when circular (a half turn comes out as -span/2)."""
         diff = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
         if self.circular:
             diff = (diff + self.span / 2.0) % self.span - self.span / 2.0

@@ -131,19 +131,24 @@ class CameraIntrinsics:
     def scaled(self, scale_x: float, scale_y: float | None = None) -> CameraIntrinsics:
         """Intrinsics of the image resized by (scale_x, scale_y).
 
-        With pixel centres at integers, a pixel u maps to (u + 0.5) * s - 0.5, so the principal point
-        moves by the same rule. The new size is round(width * s).
+        The new size is round(width * s) (at least 1), and the scale applied is the one that resizes
+        the image to that size exactly, new_width / width (and likewise for the height), so that the
+        intrinsics describe the resized image whatever s is (641 px at s = 0.5 becomes 320 px, scale
+        320/641). With pixel centres at integers, a pixel u maps to (u + 0.5) * s - 0.5, and the
+        principal point moves by the same rule.
         """
         sy = scale_x if scale_y is None else scale_y
         sx = _finite_positive("scale_x", scale_x)
         sy = _finite_positive("scale_y", sy)
+        width, height = max(1, round(self.width * sx)), max(1, round(self.height * sy))
+        sx, sy = width / self.width, height / self.height
         return CameraIntrinsics(
             self.fx * sx,
             self.fy * sy,
             (self.cx + 0.5) * sx - 0.5,
             (self.cy + 0.5) * sy - 0.5,
-            max(1, round(self.width * sx)),
-            max(1, round(self.height * sy)),
+            width,
+            height,
         )
 
     def mirrored(self) -> CameraIntrinsics:
@@ -182,7 +187,9 @@ class CameraIntrinsics:
         return cam, s, (pad_x, pad_y)
 
     def project(self, points_cam: np.ndarray) -> np.ndarray:
-        """Project (N, 3) camera-frame points (metres) to (N, 2) pixels. Points need z > 0."""
+        """Project (N, 3) camera-frame points (metres) to (N, 2) pixels. Points need z > 0: at z = 0
+        the pixels are inf or NaN and behind the camera (z < 0) they are mirrored through the principal
+        point; this hot path does not check (callers that can meet such points test z first)."""
         p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
         return np.stack(
             [self.fx * p[:, 0] / p[:, 2] + self.cx, self.fy * p[:, 1] / p[:, 2] + self.cy], axis=1

@@ -42,8 +42,13 @@ class Symmetry:
         return bool(self.continuous_axes or self.discrete)
 
     def transforms(self, continuous_steps: int = 36) -> list[np.ndarray]:
-        """All symmetry transforms, identity first; continuous axes are sampled every 360/steps deg."""
-        out = [np.eye(4)]
+        """All symmetry transforms, identity first, as bop_toolkit's ``get_symmetry_transformations``
+        builds them: the discrete ones D (with the identity) and, for each continuous axis, every
+        rotation C about it (sampled every 360/steps degrees) composed with each of them, C @ D. A
+        box-like object with a continuous z axis and a 180-degree flip thus gets 2 x steps transforms.
+        """
+        discrete = [np.eye(4), *(np.asarray(T, dtype=np.float64) for T in self.discrete)]
+        out = list(discrete)
         for ax in self.continuous_axes:
             a = np.asarray(ax["axis"], dtype=np.float64)
             a = a / np.linalg.norm(a)
@@ -52,11 +57,10 @@ class Symmetry:
             for k in range(1, continuous_steps):
                 th = 2.0 * math.pi * k / continuous_steps
                 R = np.eye(3) + math.sin(th) * K + (1 - math.cos(th)) * (K @ K)
-                T = np.eye(4)
-                T[:3, :3] = R
-                T[:3, 3] = o - R @ o
-                out.append(T)
-        out.extend(np.asarray(T, dtype=np.float64) for T in self.discrete)
+                C = np.eye(4)
+                C[:3, :3] = R
+                C[:3, 3] = o - R @ o
+                out.extend(C @ D for D in discrete)
         return out
 
     def to_bop(self) -> dict[str, Any]:

@@ -2,9 +2,23 @@
 
 from __future__ import annotations
 
-import time
+import pytest
 
 from benchmarks.__main__ import targets, write_docs
+
+
+class _StepClock:
+    """A clock for the timing loops (``t = clock(); work(); clock() - t``): each start-end pair of
+    calls spans the next of ``durations_s`` in turn, and no time passes between pairs."""
+
+    def __init__(self, durations_s: list[float]) -> None:
+        self.durations_s, self.calls, self.now = durations_s, 0, 0.0
+
+    def __call__(self) -> float:
+        if self.calls % 2:  # the end of a timed call
+            self.now += self.durations_s[(self.calls // 2) % len(self.durations_s)]
+        self.calls += 1
+        return self.now
 
 
 def _results():
@@ -105,17 +119,21 @@ def test_emulated_bf16_reports_its_matmul_ratio_instead_of_the_3x_target():
 def test_elementwise_rows_time_relu_in_both_precisions():
     from benchmarks.bench_model import _elementwise
 
-    rows = _elementwise(3, time.perf_counter)
+    rows = _elementwise(3, _StepClock([0.002]))  # every timed call takes 2 ms on this clock
     assert [r["precision"] for r in rows] == ["fp32", "bf16"]
-    assert all(r["kind"] == "elementwise" and r["latency_ms"] > 0 and r["gb_per_s"] > 0 for r in rows)
+    assert all(r["kind"] == "elementwise" and r["latency_ms"] == pytest.approx(2.0) for r in rows)
+    n = 16 * 400 * 400  # read and written once each: 4 bytes a value in fp32, 2 in bf16
+    assert [r["gb_per_s"] for r in rows] == pytest.approx([2 * n * 4 / 0.002 / 1e9, 2 * n * 2 / 0.002 / 1e9])
 
 
 def test_fold_rows_time_the_unfolded_and_folded_network_in_turn():
     from benchmarks.bench_model import _fold_ab
 
-    row = _fold_ab("small", "kosnet-kp2", 64, "fp32", 2, time.perf_counter)
-    assert row["kind"] == "fold" and row["unfolded_ms"] > 0 and row["folded_ms"] > 0
-    assert row["speedup"] == row["unfolded_ms"] / row["folded_ms"]
+    # The calls alternate unfolded, folded: on a clock where they take 3 and 1 ms, each network must
+    # get its own time (a swapped or merged attribution would not give 3.0 and 1.0).
+    row = _fold_ab("small", "kosnet-kp2", 64, "fp32", 2, _StepClock([0.003, 0.001]))
+    assert row["kind"] == "fold"
+    assert (row["unfolded_ms"], row["folded_ms"], row["speedup"]) == pytest.approx((3.0, 1.0, 3.0))
 
 
 def test_predict_rows_time_one_look_beside_the_second_looks():

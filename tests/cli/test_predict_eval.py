@@ -44,10 +44,23 @@ def test_predict_writes_a_valid_document_an_overlay_and_fd_covariances(tmp_path,
     assert cv2.imread(str(overlay)) is not None
     assert main(["predict", str(image), "--camera", str(cam), "--object", "mug", "--fd-covariance"]) == 0
     fd_doc = json.loads(capsys.readouterr().out)
+    assert len(fd_doc["detections"]) >= 1
+    # The covariance is the finite-difference one of the rendered pose over this image, computed here
+    # straight from kosnet.uncertainty, not the decoder's histogram covariance.
+    from kosnet.render import Renderer, Scene, SceneObject
+    from kosnet.uncertainty import pose_covariance, pose_information
+
+    rgb = cv2.imread(str(image))[..., ::-1]
+    renderer = Renderer(view.camera)
     for det, det_fd in zip(doc["detections"], fd_doc["detections"], strict=True):
         assert det["cam_from_object"] == det_fd["cam_from_object"]
         cov = np.asarray(det_fd["pose_covariance"])
         assert np.all(np.linalg.eigvalsh(cov) > 0)
+        assert not np.allclose(cov, det["pose_covariance"], rtol=0.1)
+        T = np.asarray(det_fd["cam_from_object"])
+        scene = Scene(objects=[SceneObject(mug, T, color=mug.color)], background=np.ascontiguousarray(rgb))
+        expected = pose_covariance(pose_information(renderer, scene, 0), mug)
+        np.testing.assert_allclose(cov, expected, rtol=1e-6, atol=1e-12)
 
 
 def test_eval_reports_every_field_on_a_tiny_dataset(tmp_path, capsys):

@@ -89,8 +89,18 @@ def test_two_instances_of_two_objects():
     ]
     maps, objs = oracle_maps(poses)
     dets = decode_kosnet(maps, objs, CAM)
-    names = sorted(d.object for d in dets)
-    assert names == ["mug", "mug", "plate"]
+    assert sorted(d.object for d in dets) == ["mug", "mug", "plate"]
+    # Each instance is decoded at its own pose: matched by centre, within the bin and stride resolution
+    # (the plate's rotation about its axis is free, so its axis is compared).
+    for obj, T in poses:
+        d = min(dets, key=lambda d: np.linalg.norm(d.cam_from_object[:3, 3] - T[:3, 3]))
+        assert d.object == obj.name
+        assert np.linalg.norm(d.cam_from_object[:3, 3] - T[:3, 3]) < 0.05
+        if obj.name == "plate":
+            axis_cos = d.cam_from_object[:3, 2] @ T[:3, 2]
+            assert math.degrees(math.acos(min(1.0, axis_cos))) < 7.5
+        else:
+            assert math.degrees(rotation_angle(d.cam_from_object[:3, :3], T[:3, :3])) < 7.5
 
 
 def test_empty_image_gives_no_detections():

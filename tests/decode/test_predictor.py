@@ -38,6 +38,26 @@ def test_prediction_is_a_valid_document(random_weights):
         assert det.azimuth_hist.shape == (72,)
 
 
+def test_the_shipped_network_finds_a_rendered_mug_and_its_document_round_trips():
+    from kosnet.demo import DemoConfig, demo_views
+    from kosnet.metrics import add
+    from kosnet.objects import load_object
+
+    mug = load_object("mug")
+    _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), mug)
+    view = views[0]  # the demo's first camera sees the whole mug
+    pts = mug.points(500)
+    pred = Predictor("kosnet-kp7-small", precision="fp32").predict(view.rgb, view.camera, objects=["mug"])
+    parsed = parse_detections(pred.view.to_json())
+    assert parsed.camera == view.camera and len(parsed.detections) >= 1
+    best = min(parsed.detections, key=lambda d: add(d.cam_from_object, view.cam_from_obj, pts))
+    assert best.object == "mug" and np.all(np.isfinite(best.cam_from_object))
+    assert add(best.cam_from_object, view.cam_from_obj, pts) < 0.02  # within 2 cm (ADD)
+    for hist in (best.azimuth_hist, best.elevation_hist, best.inplane_x_hist):
+        assert np.all(hist >= 0) and hist.sum() == pytest.approx(1.0, abs=1e-6)
+    assert np.all(np.linalg.eigvalsh(best.pose_covariance) > 0)
+
+
 def test_bad_images_and_weights_are_rejected(random_weights, tmp_path):
     cam = default_camera(96, 80, 90.0)
     with pytest.raises(DataError, match="uint8"):

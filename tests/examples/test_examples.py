@@ -158,8 +158,22 @@ def test_tracking_example_compares_with_per_frame_fusion():
     assert all(r.tracked.t == f["t"] for r, f in zip(results, seq.frames, strict=True))
     summary = example.summarize(results)
     assert summary["frames"] == 16 and summary["detected_frames"] == 13
-    for key in ("tracker", "per_frame", "tracker_in_gap"):
-        assert summary[key]["rotation_error_deg"] >= 0.0 and summary[key]["translation_error_m"] >= 0.0
+    seen = [r for r in results if r.detected]
+    gap = [r for r in results if not r.detected]
+    for key, errs in (
+        ("tracker", [r.tracked_err for r in seen]),
+        ("per_frame", [r.per_frame_err for r in seen]),
+        ("tracker_in_gap", [r.tracked_err for r in gap]),
+    ):
+        medians = np.median(np.asarray(errs), axis=0)
+        assert summary[key]["rotation_error_deg"] == pytest.approx(medians[0])
+        assert summary[key]["translation_error_m"] == pytest.approx(medians[1])
+    # Smoothing over time beats each frame alone on this sequence (3.1 against 4.1 deg, 1.2 against
+    # 1.3 mm), and coasting through the 3-frame gap stays within a few degrees and millimetres.
+    assert summary["tracker"]["rotation_error_deg"] < summary["per_frame"]["rotation_error_deg"]
+    assert summary["tracker"]["translation_error_m"] < summary["per_frame"]["translation_error_m"]
+    assert summary["tracker_in_gap"]["rotation_error_deg"] < 10.0
+    assert summary["tracker_in_gap"]["translation_error_m"] < 0.015
     table = example.format_summary(summary)
     assert "13/16" in table and "3/16" in table and "than per-frame fusion" in table
 
@@ -192,10 +206,10 @@ def test_multi_camera_fusion_example(tmp_path, capsys, firing_weights):
         assert "Image:buffer" in e[f"/world/{cam}/image/belief_center"]
         assert "BarChart:values" in e[f"/charts/{cam}/azimuth"]
     assert "Mesh3D:vertex_positions" in e["/world/mug/truth/mesh"]
-    if summary["fused"]["add_m"] is not None:
-        assert "Ellipsoids3D:half_sizes" in e["/world/mug/position_cov"]
-        assert "Mesh3D:vertex_positions" in e["/world/mug/estimate/mesh"]
-        assert "BarChart:values" in e["/charts/yaw_posterior"]
+    assert summary["fused"]["add_m"] is not None  # the firing weights detect the mug in cam0
+    assert "Ellipsoids3D:half_sizes" in e["/world/mug/position_cov"]
+    assert "Mesh3D:vertex_positions" in e["/world/mug/estimate/mesh"]
+    assert "BarChart:values" in e["/charts/yaw_posterior"]
 
 
 # ---- examples/rerun_visualization.py -----------------------------------------------------------------
@@ -262,11 +276,11 @@ def test_kosnet_demo_writes_summary_and_recording(tmp_path, capsys, firing_weigh
         for hist in ("azimuth", "elevation", "inplane_x"):
             assert "BarChart:values" in e[f"/charts/{cam}/{hist}"], hist
     assert "Mesh3D:vertex_positions" in e["/world/mug/truth/mesh"]
-    if summary["fused"]["add_m"] is not None:
-        assert "Ellipsoids3D:half_sizes" in e["/world/mug/position_cov"]
-        assert "Ellipsoids3D:half_sizes" in e["/world/mug/rotation_cov"]
-        assert "Mesh3D:vertex_positions" in e["/world/mug/estimate/mesh"]
-        assert "BarChart:values" in e["/charts/yaw_posterior"]
+    assert summary["fused"]["add_m"] is not None  # a view that detects is fused
+    assert "Ellipsoids3D:half_sizes" in e["/world/mug/position_cov"]
+    assert "Ellipsoids3D:half_sizes" in e["/world/mug/rotation_cov"]
+    assert "Mesh3D:vertex_positions" in e["/world/mug/estimate/mesh"]
+    assert "BarChart:values" in e["/charts/yaw_posterior"]
     assert "TextDocument:text" in e["/summary"]
 
 

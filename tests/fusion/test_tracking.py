@@ -319,8 +319,10 @@ def test_time_must_increase_and_views_are_validated(mug):
             ],
         )
     for bad in (dict(motion="ballistic"), dict(lag_s=0.0), dict(likelihood="both")):
-        with pytest.raises(KosnetError):
+        (name,) = bad
+        with pytest.raises(KosnetError, match=f"^{name}: expected ") as info:
             Tracker(**bad)
+        assert info.value.field == name
     with pytest.raises(KosnetError, match="random_walk_m"):
         TrackerConfig(random_walk_m=-1.0)
     for name, value in (

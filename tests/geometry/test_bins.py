@@ -19,6 +19,11 @@ def test_bin_centres_follow_design():
     assert ELEVATION_BINS.index(-math.pi / 2) == 0
     assert AZIMUTH_BINS.wrap(2 * math.pi) == 0.0
     assert float(AZIMUTH_BINS.delta(0.1, 2 * math.pi - 0.1)) == pytest.approx(0.2)
+    # The documented half-open range [-pi, pi): a half turn either way comes out as -pi.
+    assert float(AZIMUTH_BINS.delta(math.pi, 0.0)) == pytest.approx(-math.pi)
+    assert float(AZIMUTH_BINS.delta(0.0, math.pi)) == pytest.approx(-math.pi)
+    d = AZIMUTH_BINS.delta(np.linspace(-20, 20, 401), 0.3)
+    assert np.all((d >= -math.pi) & (d < math.pi))
 
 
 def test_gaussian_histogram_wraps_and_peaks_at_one():

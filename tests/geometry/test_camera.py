@@ -58,6 +58,18 @@ def test_scaling_keeps_pixel_centres():
     assert half.size == (100, 80)
 
 
+@pytest.mark.parametrize("scale", [0.5, 0.37, 1.7])
+def test_scaling_to_a_size_that_is_not_a_whole_multiple_keeps_the_image_edges(scale):
+    # 641 x 481 pixels at 0.5 are resized to 320 x 240 (cv2.resize's size): the scale applied is
+    # 320/641 across and 240/481 down, so the image's outer edges (-0.5 and W - 0.5) stay the edges.
+    cam = CameraIntrinsics(600.0, 590.0, 320.0, 240.0, 641, 481)
+    small = cam.scaled(scale)
+    assert small.size == (round(641 * scale), round(481 * scale))
+    edges = np.array([[-0.5, -0.5], [640.5, 480.5]])
+    rays = np.column_stack([(edges[:, 0] - cam.cx) / cam.fx, (edges[:, 1] - cam.cy) / cam.fy, np.ones(2)])
+    np.testing.assert_allclose(small.project(rays), [[-0.5, -0.5], [small.width - 0.5, small.height - 0.5]])
+
+
 def test_letterbox_and_crop():
     cam = CameraIntrinsics(500.0, 500.0, 319.5, 239.5, 640, 480)
     boxed, s, (px, py) = cam.letterboxed(128, 128)

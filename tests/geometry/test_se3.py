@@ -3,6 +3,7 @@
 import gtsam
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from kosnet.errors import PoseError
 from kosnet.geometry import se3
@@ -70,3 +71,18 @@ def test_validate_pose_rejects(bad, fragment):
     with pytest.raises(PoseError, match="my_pose") as info:
         se3.validate_pose(bad, "my_pose")
     assert fragment in str(info.value)
+
+
+def test_validate_pose_returns_the_nearest_rotation_to_a_slightly_off_one():
+    # A rotation with round-off of 3e-7 (within the 1e-6 tolerance, as a file with 7 digits gives) comes
+    # back exactly orthonormal, with the translation and the rotation's own angle unchanged.
+    R = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()
+    T = np.eye(4)
+    T[:3, :3] = R + 3e-7 * np.array([[1.0, -1.0, 0.5], [0.2, 0.0, -0.7], [0.9, 0.4, 1.0]])
+    T[:3, 3] = [0.1, -0.2, 0.8]
+    M = se3.validate_pose(T, "pose")
+    np.testing.assert_allclose(M[:3, :3].T @ M[:3, :3], np.eye(3), atol=1e-15)
+    assert np.linalg.det(M[:3, :3]) == pytest.approx(1.0, abs=1e-15)
+    np.testing.assert_allclose(M[:3, :3], R, atol=1e-6)
+    np.testing.assert_array_equal(M[:3, 3], T[:3, 3])
+    assert np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max() > 1e-7  # the input really was off

@@ -116,7 +116,8 @@ def test_covariance_within_tolerance_is_symmetrised():
     doc = example_view_doc()
     doc["detections"][0]["center_cov_px2"] = [[2.0, 0.1], [0.1 + 1e-12, 1.9]]
     cov = parse_detections(doc).detections[0].center_cov_px2
-    assert cov[0, 1] == cov[1, 0]
+    # (M + M^T) / 2: the off-diagonal pair becomes its mean, the diagonal is kept.
+    np.testing.assert_allclose(cov, [[2.0, 0.1 + 0.5e-12], [0.1 + 0.5e-12, 1.9]], rtol=0, atol=1e-15)
 
 
 def test_python_api_builds_and_validates():
