@@ -36,10 +36,10 @@ import numpy as np
 
 from kosnet.data._io import dumps_json, encode_png, read_image, read_json, write_bytes, write_bytes_atomic
 from kosnet.data.bop_models import ModelSet, read_models
-from kosnet.errors import CameraError, DataError, field_error
+from kosnet.errors import CameraError, DataError, PoseError, check_int, field_error
 from kosnet.geometry.camera import CameraIntrinsics
 from kosnet.geometry.kos import KOSParams
-from kosnet.geometry.se3 import inverse
+from kosnet.geometry.se3 import inverse, validate_pose
 
 __all__ = [
     "DEPTH_SCALE_MM",
@@ -159,12 +159,17 @@ class InstanceLabel:
     """What the writer needs of one instance (masks are computed by the caller's renderer).
 
     Attributes:
-        obj_id: BOP object id.
+        obj_id: BOP object id (an integer >= 1).
         cam_from_obj: (4, 4) metres, KOS object frame.
         mask: (H, W) bool, the whole silhouette (occluders ignored) inside the image.
         mask_visib: (H, W) bool, the visible part.
         bbox_obj: [x, y, w, h] of the whole silhouette, possibly reaching outside the image (see
             :func:`projected_bbox`); None: the box of ``mask``.
+        px_count_all: pixels of the whole silhouette, the part outside the image included, counted as
+            BOP does on a canvas grown by the image's size on every side (3W x 3H, the image in its
+            middle: ``kosnet.data.synth.silhouette``); it is ``px_count_all`` in ``scene_gt_info.json``
+            and the denominator of ``visib_fract``. None: the pixels of ``mask``, which is right only
+            when the silhouette lies inside the image, so give it for objects cut by the border.
         kos, information, angle_stds, uncertainty: the KOS labels (``scene_kos.json``); ``kos`` None
             writes no label for this instance.
     """
@@ -174,6 +179,7 @@ class InstanceLabel:
     mask: np.ndarray
     mask_visib: np.ndarray
     bbox_obj: tuple[int, int, int, int] | None = None
+    px_count_all: int | None = None
     kos: KOSParams | None = None
     information: np.ndarray | None = None
     angle_stds: dict[str, Any] | None = None
@@ -208,17 +214,73 @@ def projected_bbox(
     """[x, y, w, h] of the pixels whose centres the projected mesh can cover (not clipped to the image).
 
     The silhouette of a triangle mesh in front of the camera reaches its extremes at vertices, so the
-    box of the projected vertices bounds it; pixel i is covered when its centre i lies inside, hence
-    the rounding. Vertices behind the camera are ignored.
+    box of the projected vertices bounds it; pixel i is covered when its centre i lies inside (OpenCV
+    pixels, as the renderer samples them: docs/conventions.md), hence x0 = ceil(min u) and
+    x1 = floor(max u), and w = x1 - x0 + 1 (at least 1). Vertices behind the camera are ignored.
     """
     p = np.asarray(vertices_obj, dtype=np.float64) @ cam_from_obj[:3, :3].T + cam_from_obj[:3, 3]
     p = p[p[:, 2] > 1e-9]
     if len(p) == 0:
         return EMPTY_BBOX
     uv = camera.project(p)
-    x0, y0 = np.ceil(uv.min(axis=0) - 0.5).astype(int)
-    x1, y1 = np.floor(uv.max(axis=0) + 0.5).astype(int)
+    x0, y0 = np.ceil(uv.min(axis=0)).astype(int)
+    x1, y1 = np.floor(uv.max(axis=0)).astype(int)
     return (int(x0), int(y0), int(max(x1 - x0 + 1, 1)), int(max(y1 - y0 + 1, 1)))
+
+
+def _check_pose(value: Any, where: str, *, written_inverse: bool = False) -> None:
+    """A finite rigid 4x4 pose whose written translation (of its inverse, if so) the reader takes."""
+    try:
+        T = validate_pose(value, where)
+    except PoseError as err:
+        raise DataError(str(err), field=err.field) from None
+    t_mm = (inverse(T) if written_inverse else T)[:3, 3] * _MM
+    if np.abs(t_mm).max() > _MAX_T_MM:
+        raise field_error(
+            DataError, where, f"a translation within {_MAX_T_MM:g} mm (10 km) of the camera", t_mm.tolist()
+        )
+
+
+def _check_image(img: SceneImage, seen: set[int]) -> None:
+    """Raise DataError naming the field for anything of ``img`` that the reader would refuse."""
+    im_id = check_int(DataError, "image.im_id", img.im_id, at_least=0)
+    key = str(im_id)
+    if im_id in seen:
+        raise field_error(DataError, f"image {key}.im_id", "an im_id not used before in the scene", im_id)
+    seen.add(im_id)
+    shape = np.shape(img.rgb)
+    if len(shape) < 2 or (shape[1], shape[0]) != (img.camera.width, img.camera.height):
+        found = f"{shape[1]}x{shape[0]}" if len(shape) >= 2 else f"shape {shape}"
+        raise field_error(DataError, f"image {key}.rgb", f"{img.camera.width}x{img.camera.height}", found)
+    H, W = shape[:2]
+    if img.depth_m is not None and np.shape(img.depth_m) != (H, W):
+        raise field_error(
+            DataError,
+            f"image {key}.depth_m",
+            f"a ({H}, {W}) array (the image's size)",
+            f"shape {np.shape(img.depth_m)}",
+        )
+    _check_pose(img.world_from_camera, f"image {key}.world_from_camera", written_inverse=True)
+    for j, inst in enumerate(img.instances):
+        where = f"image {key}.instances[{j}]"
+        check_int(DataError, f"{where}.obj_id", inst.obj_id, at_least=1)
+        _check_pose(inst.cam_from_obj, f"{where}.cam_from_obj")
+        for name in ("mask", "mask_visib"):
+            found = np.shape(getattr(inst, name))
+            if found != (H, W):
+                raise field_error(
+                    DataError, f"{where}.{name}", f"a ({H}, {W}) mask (the image's size)", f"shape {found}"
+                )
+        if inst.px_count_all is not None:
+            n_in = int(np.count_nonzero(inst.mask))
+            n_all = inst.px_count_all
+            if isinstance(n_all, bool) or not isinstance(n_all, (int, np.integer)) or n_all < n_in:
+                raise field_error(
+                    DataError, f"{where}.px_count_all", f"an integer >= {n_in} (the pixels of mask)", n_all
+                )
+    n_kos = sum(inst.kos is not None for inst in img.instances)
+    if 0 < n_kos < len(img.instances):
+        raise DataError(f"image {key}: KOS labels must cover every instance or none", field="kos")
 
 
 def _pose_mm(cam_from_obj: np.ndarray) -> tuple[list[float], list[float]]:
@@ -245,7 +307,17 @@ def write_scene(
         atomic: write each file through a temporary name (False: plain writes, for a folder that is
             itself renamed into place).
         fsync: with ``atomic=False``, fsync each file (False: the caller syncs the folder once).
+
+    Raises:
+        DataError: naming the field (``image 3.instances[1].mask``, ``image 3.world_from_camera``) of an
+            image that the reader would refuse: a mask or depth map of another size than the image, a
+            pose that is not a finite rigid transform (or lies beyond 10 km), a bad obj_id or im_id, a
+            ``px_count_all`` below the pixels of ``mask``, KOS labels on only some instances. Every
+            image is checked before the first file is written, so a refused scene leaves nothing.
     """
+    seen: set[int] = set()
+    for img in images:
+        _check_image(img, seen)
     scene = Path(scene_dir)
     for sub in ("rgb", "depth", "mask", "mask_visib"):
         (scene / sub).mkdir(parents=True, exist_ok=True)
@@ -256,12 +328,7 @@ def write_scene(
     kos: dict[str, Any] = {}
     for img in images:
         key = str(int(img.im_id))
-        H, W = img.rgb.shape[:2]
-        if (W, H) != (img.camera.width, img.camera.height):
-            raise field_error(
-                DataError, f"image {key}.rgb", f"{img.camera.width}x{img.camera.height}", f"{W}x{H}"
-            )
-        put(scene / "rgb" / f"{img.im_id:06d}.png", encode_png(img.rgb))
+        put(scene / "rgb" / f"{img.im_id:06d}.png", encode_png(np.asarray(img.rgb)))
         valid = None
         if img.depth_m is not None:
             d = np.asarray(img.depth_m, dtype=np.float64) * (_MM / depth_scale)
@@ -282,9 +349,11 @@ def write_scene(
             gt_list.append({"cam_R_m2c": R, "cam_t_m2c": t, "obj_id": int(inst.obj_id)})
             mask = np.asarray(inst.mask, dtype=bool)
             visib = np.asarray(inst.mask_visib, dtype=bool) & mask
-            n_all = int(mask.sum())
+            n_mask = int(mask.sum())
+            # BOP: px_count_all counts the silhouette outside the image too; the masks stay in-image.
+            n_all = n_mask if inst.px_count_all is None else int(inst.px_count_all)
             n_visib = int(visib.sum())
-            n_valid = int((mask & valid).sum()) if valid is not None else n_all
+            n_valid = int((mask & valid).sum()) if valid is not None else n_mask
             info_list.append(
                 {
                     "bbox_obj": list(inst.bbox_obj if inst.bbox_obj is not None else mask_bbox(mask)),
@@ -311,9 +380,7 @@ def write_scene(
                     }
                 )
         gts[key], infos[key] = gt_list, info_list
-        if kos_list:
-            if len(kos_list) != len(gt_list):
-                raise DataError(f"image {key}: KOS labels must cover every instance or none", field="kos")
+        if kos_list:  # every instance or none (checked above)
             kos[key] = kos_list
     docs = [("scene_camera.json", cams), ("scene_gt.json", gts), ("scene_gt_info.json", infos)]
     if kos:

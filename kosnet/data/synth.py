@@ -1,7 +1,8 @@
 """Render and label one synthetic scene (the GL side of the generator).
 
 For each of a scene's cameras: the colour image (supersampled), exact depth and instance maps, each
-foreground instance's whole silhouette (rendered alone) and visible mask, its KOS parameters and its
+foreground instance's whole silhouette (rendered alone; counted on BOP's padded canvas, so that
+``visib_fract`` counts the part outside the image) and visible mask, its KOS parameters and its
 uncertainty label: the finite-difference information of the whole scene (background, plane,
 distractors and the other instances included) and the angle spreads (``kosnet.uncertainty``), or the
 constant spike. moderngl is imported here (through ``kosnet.render``), never at ``import kosnet.data``.
@@ -26,7 +27,7 @@ from kosnet.geometry.se3 import inverse
 from kosnet.objects import ObjectModel
 from kosnet.uncertainty import DEFAULT_SSAA
 
-__all__ = ["SceneSettings", "scene_seeds", "render_scene_images"]
+__all__ = ["SceneSettings", "scene_seeds", "render_scene_images", "padded_camera", "silhouette"]
 
 
 @dataclass(frozen=True)
@@ -74,6 +75,53 @@ def _render_scene_in_camera(spec: SceneSpec, cam_from_world: np.ndarray, backgro
     R = cam_from_world[:3, :3]
     lights = [DirectionalLight(direction=tuple(R @ d), color=c, intensity=i) for d, c, i in spec.lights_world]
     return Scene(objs, background=background, lights=lights, ambient=spec.ambient)
+
+
+def padded_camera(camera: CameraIntrinsics) -> CameraIntrinsics:
+    """BOP's canvas for ``px_count_all``: the image grown by its size on every side (3W x 3H).
+
+    The principal point moves by (W, H), a whole number of pixels, so pixel (u, v) of the image is pixel
+    (u + W, v + H) of the canvas, with its centre on the same ray: the two sample the same pixel grid.
+    """
+    W, H = camera.width, camera.height
+    return CameraIntrinsics(camera.fx, camera.fy, camera.cx + W, camera.cy + H, 3 * W, 3 * H)
+
+
+def silhouette(renderer: Any, alone: Any) -> tuple[np.ndarray, int]:
+    """The whole silhouette of an object rendered alone: its in-image mask and its ``px_count_all``.
+
+    As bop_toolkit's ``calc_gt_info.py``, the pixel count covers the silhouette on the padded canvas of
+    :func:`padded_camera`, the part outside the image included, so that ``visib_fract`` of an object cut
+    by the border is its visible share of the whole silhouette. The in-image pixels are those of the mask
+    (the same point samples as the scene's instance map); the canvas render adds the pixels outside the
+    image. It is skipped when the projected mesh stays a pixel inside the image (then nothing lies outside).
+    A silhouette larger than the canvas (an object very close to the camera) is counted as far as it goes.
+
+    Args:
+        renderer: a ``kosnet.render.Renderer`` of the image's camera.
+        alone: a ``kosnet.render.Scene`` holding only the object (index 0).
+
+    Returns:
+        (mask, px_count_all): (H, W) bool, and the pixel count (>= ``mask.sum()``).
+    """
+    from kosnet.render import Renderer
+
+    mask = renderer.render(alone, ssaa=1).instance == 0
+    n_in = int(np.count_nonzero(mask))
+    camera = renderer.camera
+    W, H = camera.width, camera.height
+    obj = alone.objects[0]
+    vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
+    pose = obj.cam_from_obj
+    z = vertices @ pose[2, :3] + pose[2, 3]
+    x, y, w, h = projected_bbox(vertices, pose, camera)
+    # The box bounds the silhouette only when the whole mesh is in front of the camera; one pixel of
+    # margin absorbs the rasteriser's rounding at the box's edge.
+    if np.all(z > 1e-9) and x >= 1 and y >= 1 and x + w <= W - 1 and y + h <= H - 1:
+        return mask, n_in
+    big = Renderer(padded_camera(camera)).render(alone, ssaa=1).instance == 0
+    big[H : 2 * H, W : 2 * W] = False
+    return mask, n_in + int(np.count_nonzero(big))
 
 
 def _label(
@@ -148,7 +196,7 @@ def render_scene_images(
             obj = placed.model
             pose = scene.objects[j].cam_from_obj
             alone = Scene([SceneObject(obj, pose, material=placed.material)], background=(0.0, 0.0, 0.0))
-            mask = renderer.render(alone, ssaa=1).instance == 0
+            mask, px_count_all = silhouette(renderer, alone)
             visib = result.instance == j
             info, stds = _label(
                 settings.uncertainty, fd_scene, j, obj, pose, fd_renderer, bool(visib.any()), settings
@@ -160,6 +208,7 @@ def render_scene_images(
                     mask=mask,
                     mask_visib=visib,
                     bbox_obj=projected_bbox(np.asarray(obj.mesh.vertices), pose, camera),
+                    px_count_all=px_count_all,
                     kos=kos_from_pose(pose, camera, obj),
                     information=info,
                     angle_stds=_plain_stds(stds),

@@ -63,9 +63,10 @@ def random_distractor(
         mesh = trimesh.creation.icosphere(subdivisions=3, radius=size / 2)
         mesh.apply_scale(aspect / aspect.max())  # ellipsoids too
     elif kind == "cylinder":
-        r = size / 2 * aspect[0]
+        # Diameter and height in the ratio aspect[0] : aspect[1], the larger of the two equal to size.
+        m = max(aspect[0], aspect[1])
         mesh = trimesh.creation.cylinder(
-            radius=r, height=size * aspect[1] / max(aspect[1], aspect[0]), sections=32
+            radius=size / 2 * aspect[0] / m, height=size * aspect[1] / m, sections=32
         )
     elif kind == "capsule":
         r = size / 2 * min(aspect[0], 0.5)
@@ -76,8 +77,10 @@ def random_distractor(
         major = size / 2 / (1.0 + ratio)  # outer diameter = size
         mesh = trimesh.creation.torus(major, major * ratio, major_sections=40, minor_sections=16)
     else:
-        r = size / 2 * aspect[0]
-        mesh = trimesh.creation.cone(radius=r, height=size * aspect[1], sections=32)
+        m = max(aspect[0], aspect[1])  # as the cylinder: the larger of diameter and height is size
+        mesh = trimesh.creation.cone(
+            radius=size / 2 * aspect[0] / m, height=size * aspect[1] / m, sections=32
+        )
         mesh.apply_translation(-mesh.bounds.mean(axis=0))
     return mesh, random_material(rng)
 

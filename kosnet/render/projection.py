@@ -69,8 +69,10 @@ def depth_range(spheres_cam: np.ndarray) -> tuple[float, float]:
     Returns:
         (near, far) in metres: the spheres' z range with a small margin. Geometry that reaches behind
         the camera is clipped at ``near = far * 1e-3``; with nothing in front of the camera, (0.01, 1).
+        Rows with a non-finite entry are skipped, so that one broken sphere cannot clip the others.
     """
     s = np.asarray(spheres_cam, dtype=np.float64).reshape(-1, 4)
+    s = s[np.isfinite(s).all(axis=1)]
     if len(s) == 0:
         return 0.01, 1.0
     z_lo = s[:, 2] - s[:, 3]

@@ -105,6 +105,17 @@ def _mesh_of(model: Any, name: str) -> Any:
         )
     if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
         raise field_error(RenderError, name, "a mesh with at least one triangle", "an empty mesh")
+    # One NaN vertex would make the bounding sphere NaN, and with it the depth range of the whole scene.
+    vertices = np.asarray(mesh.vertices)
+    finite = np.isfinite(vertices).all(axis=1)
+    if not finite.all():
+        bad = int(np.flatnonzero(~finite)[0])
+        raise field_error(
+            RenderError,
+            name,
+            "a mesh with finite vertex coordinates",
+            f"{int((~finite).sum())} vertex(es) with NaN or inf, the first {bad}: {vertices[bad].tolist()}",
+        )
     return mesh
 
 

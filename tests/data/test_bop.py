@@ -11,7 +11,7 @@ import pytest
 import trimesh
 
 from kosnet.data._io import dumps_json
-from kosnet.data.bop import BopDataset, mask_bbox, projected_bbox
+from kosnet.data.bop import BopDataset, InstanceLabel, SceneImage, mask_bbox, projected_bbox, write_scene
 from kosnet.data.bop_models import align_symmetry_axis, read_models
 from kosnet.errors import DataError
 from kosnet.geometry import CameraIntrinsics
@@ -89,8 +89,131 @@ def test_projected_bbox_contains_silhouette_pixels():
     T[2, 3] = 0.5
     x, y, w, h = projected_bbox(tri, T, cam)
     uv = cam.project(tri + [0, 0, 0.5])
-    assert x == math.ceil(uv[:, 0].min() - 0.5) and x + w - 1 == math.floor(uv[:, 0].max() + 0.5)
-    assert y == math.ceil(uv[:, 1].min() - 0.5) and y + h - 1 == math.floor(uv[:, 1].max() + 0.5)
+    # Pixel i is covered when its centre, at i (OpenCV, docs/conventions.md), lies inside.
+    assert x == math.ceil(uv[:, 0].min()) and x + w - 1 == math.floor(uv[:, 0].max())
+    assert y == math.ceil(uv[:, 1].min()) and y + h - 1 == math.floor(uv[:, 1].max())
+
+
+def test_projected_bbox_agrees_with_the_rendered_silhouette():
+    from kosnet.render import Renderer, Scene, SceneObject
+
+    cam = CameraIntrinsics(100.0, 104.0, 31.3, 29.8, 64, 60)
+    renderer = Renderer(cam)
+
+    def rendered_box(mesh, T):
+        return mask_bbox(renderer.render(Scene([SceneObject(mesh, T)])).instance == 0)
+
+    # A square facing the camera at several sub-pixel offsets: its box is exactly the covered pixels.
+    square = trimesh.creation.box((0.05, 0.04, 0.001))
+    for k in range(4):  # edges at fractions of a pixel below and above 0.5 on every side
+        T = np.eye(4)
+        T[:3, 3] = [0.0023 + 0.00083 * k, -0.0011 + 0.00067 * k, 0.4]
+        uv = cam.project(square.vertices @ T[:3, :3].T + T[:3, 3])
+        frac = np.concatenate([uv.min(axis=0), uv.max(axis=0)]) % 1.0
+        assert np.all((frac > 0.02) & (frac < 0.98))  # no edge through a pixel centre
+        assert projected_bbox(square.vertices, T, cam) == rendered_box(square, T), k
+    # Random poses of a box: the box of the 8 projected corners contains every rendered pixel.
+    box = trimesh.creation.box((0.04, 0.03, 0.02))
+    rng = np.random.default_rng(0)
+    for _ in range(30):
+        T = np.eye(4)
+        T[:3, :3] = so3_exp(rng.normal(size=3))
+        T[:3, 3] = [rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.25, 0.45)]
+        x, y, w, h = rendered_box(box, T)
+        assert x > 0 and y > 0 and x + w < cam.width and y + h < cam.height  # not clipped by the image
+        px, py, pw, ph = projected_bbox(box.vertices, T, cam)
+        assert px <= x and py <= y and x + w <= px + pw and y + h <= py + ph
+
+
+# ------------------------------------------------------------------ the writer checks before writing
+_W, _H = 80, 60
+_CAM = CameraIntrinsics(80.0, 80.0, 39.5, 29.5, _W, _H)
+
+
+def _pose(z=0.5):
+    T = np.eye(4)
+    T[2, 3] = z
+    return T
+
+
+def _square_mask():
+    m = np.zeros((_H, _W), bool)
+    m[20:30, 30:40] = True
+    return m
+
+
+def _images(bad_instance=None, bad_image=None, depth=True):
+    """Image 0 is good; image 1 has one good instance and one changed by ``bad_instance``."""
+    rng = np.random.default_rng(0)
+    good = InstanceLabel(obj_id=1, cam_from_obj=_pose(), mask=_square_mask(), mask_visib=_square_mask())
+    out = []
+    for im in range(2):
+        insts = [good]
+        if im == 1:
+            kw = {
+                "obj_id": 2,
+                "cam_from_obj": _pose(0.6),
+                "mask": _square_mask(),
+                "mask_visib": _square_mask(),
+            }
+            kw.update(bad_instance or {})
+            insts.append(InstanceLabel(**kw))
+        img = {
+            "im_id": im,
+            "rgb": rng.integers(0, 255, (_H, _W, 3), dtype=np.uint8),
+            "camera": _CAM,
+            "world_from_camera": np.eye(4),
+            "instances": insts,
+            "depth_m": np.full((_H, _W), 0.5, np.float32) if depth else None,
+        }
+        if im == 1:
+            img.update(bad_image or {})
+        out.append(SceneImage(**img))
+    return out
+
+
+_NAN_POSE = _pose()
+_NAN_POSE[0, 3] = np.nan
+_SHEAR = _pose()
+_SHEAR[0, 1] = 0.3
+
+
+@pytest.mark.parametrize("depth", [True, False])
+@pytest.mark.parametrize(
+    "bad_instance, bad_image, field",
+    [
+        ({"mask": np.ones((10, 10), bool)}, None, "image 1.instances[1].mask"),
+        ({"mask_visib": np.ones((10, 10), bool)}, None, "image 1.instances[1].mask_visib"),
+        ({"mask": np.ones((_W, _H), bool)}, None, "image 1.instances[1].mask"),
+        ({"cam_from_obj": 2 * _pose()}, None, "image 1.instances[1].cam_from_obj"),
+        ({"cam_from_obj": _NAN_POSE}, None, "image 1.instances[1].cam_from_obj"),
+        ({"cam_from_obj": _SHEAR}, None, "image 1.instances[1].cam_from_obj"),
+        ({"cam_from_obj": np.eye(3)}, None, "image 1.instances[1].cam_from_obj"),
+        ({"cam_from_obj": _pose(2e4)}, None, "image 1.instances[1].cam_from_obj"),
+        ({"obj_id": 0}, None, "image 1.instances[1].obj_id"),
+        ({"obj_id": 1.5}, None, "image 1.instances[1].obj_id"),
+        ({"px_count_all": 99}, None, "image 1.instances[1].px_count_all"),  # below the mask's 100
+        ({"px_count_all": 120.5}, None, "image 1.instances[1].px_count_all"),
+        (None, {"world_from_camera": 2 * np.eye(4)}, "image 1.world_from_camera"),
+        (None, {"depth_m": np.ones((10, 10), np.float32)}, "image 1.depth_m"),
+        (None, {"rgb": np.zeros((_H, _W + 1, 3), np.uint8)}, "image 1.rgb"),
+        (None, {"im_id": 0}, "image 0.im_id"),  # twice in one scene: the second would overwrite the first
+    ],
+)
+def test_write_scene_checks_every_image_before_writing_any_file(
+    tmp_path, bad_instance, bad_image, field, depth
+):
+    images = _images(bad_instance, bad_image, depth=depth)
+    with pytest.raises(DataError) as err:  # DataError, not a bare numpy ValueError
+        write_scene(tmp_path / "scene", images)
+    assert type(err.value) is DataError
+    assert err.value.field is not None and err.value.field.startswith(field), (err.value.field, field)
+    assert str(err.value).startswith(field)
+    # Nothing of the scene is on disk: no image, mask or JSON file of image 0 or 1.
+    assert not [p for p in tmp_path.rglob("*") if p.is_file()]
+    # The good images alone are written, and the reader takes them back.
+    write_scene(tmp_path / "ok", _images(depth=depth))
+    assert (tmp_path / "ok" / "mask" / "000001_000001.png").is_file()
 
 
 def _write_real_layout(root, symmetry_doc, rgb_ext=".jpg", rgb_dir="rgb"):

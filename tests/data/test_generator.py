@@ -9,12 +9,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+import trimesh
 
-from kosnet.data.bop import BopDataset
+from kosnet.data.bop import BopDataset, InstanceLabel, SceneImage, write_scene
 from kosnet.data.dataset import BopKosDataset
-from kosnet.data.generator import RenderConfig, render_dataset
+from kosnet.data.generator import RENDER_FORMAT, RenderConfig, render_dataset
 from kosnet.data.randomize import RandomizationRanges, sample_camera, sample_scene
+from kosnet.data.synth import SceneSettings, render_scene_images, silhouette
 from kosnet.errors import DataError
+from kosnet.geometry import CameraIntrinsics
 from kosnet.geometry.se3 import inverse
 from kosnet.objects import load_object
 
@@ -79,9 +82,12 @@ def test_independent_reread_of_written_files(rendered):
                 name = f"{int(im):06d}_{j:06d}.png"
                 visib = cv2.imread(str(scene / "mask_visib" / name), cv2.IMREAD_UNCHANGED) > 0
                 full = cv2.imread(str(scene / "mask" / name), cv2.IMREAD_UNCHANGED) > 0
-                assert int(visib.sum()) == gi["px_count_visib"] and int(full.sum()) == gi["px_count_all"]
+                # px_count_all counts the silhouette outside the image too (BOP); the masks are in-image.
+                assert int(visib.sum()) == gi["px_count_visib"] and gi["px_count_all"] >= int(full.sum())
+                if x >= 1 and y >= 1 and x + w <= W - 1 and y + h <= H - 1:
+                    assert gi["px_count_all"] == int(full.sum())
                 assert not np.any(visib & ~full)
-                assert gi["visib_fract"] == pytest.approx(visib.sum() / max(full.sum(), 1))
+                assert gi["visib_fract"] == pytest.approx(visib.sum() / max(gi["px_count_all"], 1))
                 if visib.any():
                     ys, xs = np.nonzero(visib)
                     assert gi["bbox_visib"] == [
@@ -144,6 +150,103 @@ def test_resume_refuses_other_arguments(rendered):
     )
     summary = render_dataset(same, progress=False)
     assert summary.scenes_skipped == 2 and summary.images_rendered == 0
+
+
+def test_resume_refuses_a_dataset_of_an_older_render_format(tmp_path):
+    config = RenderConfig(
+        out=tmp_path,
+        objects=("can",),
+        scenes=1,
+        images_per_scene=1,
+        resolution=(32, 24),
+        uncertainty="spike",
+        ranges=RandomizationRanges(plane_p=0.0, distractors=(0, 0), instances_per_object=(1, 1)),
+    )
+    render_dataset(config, progress=False)
+    doc_path = tmp_path / "train" / "kosnet_render.json"
+    doc = json.loads(doc_path.read_text())
+    assert doc["format"] == RENDER_FORMAT
+    # Format 1 counted px_count_all / visib_fract inside the image only: its scenes must not be mixed in.
+    doc["format"] = "kosnet-render/1"
+    doc_path.write_text(json.dumps(doc))
+    with pytest.raises(DataError, match="kosnet_render.json.*different format"):
+        render_dataset(RenderConfig(**{**config.__dict__, "scenes": 2}), progress=False)
+
+
+def _direct_padded_count(model, pose, camera):
+    """The whole silhouette's pixels on BOP's 3W x 3H canvas, rendered here without the code under test."""
+    from kosnet.render import Renderer, Scene, SceneObject
+
+    W, H = camera.width, camera.height
+    canvas = CameraIntrinsics(camera.fx, camera.fy, camera.cx + W, camera.cy + H, 3 * W, 3 * H)
+    big = Renderer(canvas).render(Scene([SceneObject(model, pose)])).instance == 0
+    return big, int(big.sum())
+
+
+def _gt_info(scene_dir):
+    return json.loads((scene_dir / "scene_gt_info.json").read_text())["0"]
+
+
+def test_visib_fract_counts_the_silhouette_outside_the_image(tmp_path):
+    from kosnet.render import Renderer, Scene, SceneObject
+
+    cam = CameraIntrinsics(100.0, 100.0, 47.5, 39.5, 96, 80)
+    renderer = Renderer(cam)
+    square = trimesh.creation.box((0.1, 0.08, 0.02))  # facing the camera
+    z = 0.5
+
+    def at_pixel(u, v):
+        T = np.eye(4)
+        T[:3, 3] = [(u - cam.cx) * z / cam.fx, (v - cam.cy) * z / cam.fy, z]
+        return T
+
+    # Centred on the left edge of the image (u = -0.5), on its bottom-right corner, and inside it.
+    cases = [(at_pixel(-0.5, 39.5), 0.5), (at_pixel(95.5, 79.5), 0.25), (at_pixel(47.5, 39.5), 1.0)]
+    labels, expected = [], []
+    for T, fract in cases:
+        mask, n_all = silhouette(renderer, Scene([SceneObject(square, T)]))
+        big, n_direct = _direct_padded_count(square, T, cam)
+        assert n_all == n_direct
+        # The canvas samples the image's pixel grid: its middle is the in-image mask, pixel for pixel.
+        np.testing.assert_array_equal(big[80:160, 96:192], mask)
+        assert mask.shape == (80, 96) and (fract == 1.0) == (n_all == int(mask.sum()))
+        labels.append(InstanceLabel(obj_id=1, cam_from_obj=T, mask=mask, mask_visib=mask, px_count_all=n_all))
+        expected.append((fract, n_direct, int(mask.sum())))
+    # Nothing in front: visib_fract is the share of the whole silhouette inside the image.
+    rgb = np.zeros((80, 96, 3), np.uint8)
+    write_scene(tmp_path / "s", [SceneImage(0, rgb, cam, np.eye(4), labels, depth_m=np.ones((80, 96)))])
+    for gi, (fract, n_direct, n_in) in zip(_gt_info(tmp_path / "s"), expected, strict=True):
+        assert gi["visib_fract"] == pytest.approx(fract, abs=0.03)
+        assert gi["visib_fract"] == pytest.approx(n_in / n_direct, abs=1e-12)
+        assert gi["px_count_all"] == n_direct and gi["px_count_visib"] == gi["px_count_valid"] == n_in
+    mask_png = cv2.imread(str(tmp_path / "s" / "mask" / "000000_000000.png"), cv2.IMREAD_UNCHANGED)
+    np.testing.assert_array_equal(mask_png > 0, labels[0].mask)  # BOP's masks stay in-image
+    # Labels built by hand without px_count_all fall back to the in-image mask (documented).
+    plain = [
+        InstanceLabel(obj_id=1, cam_from_obj=lab.cam_from_obj, mask=lab.mask, mask_visib=lab.mask)
+        for lab in labels
+    ]
+    write_scene(tmp_path / "plain", [SceneImage(0, rgb, cam, np.eye(4), plain)])
+    for gi, (_, _, n_in) in zip(_gt_info(tmp_path / "plain"), expected, strict=True):
+        assert gi["px_count_all"] == n_in and gi["visib_fract"] == 1.0
+
+
+def test_generated_px_count_all_is_the_padded_render_of_the_object_alone():
+    objs = (load_object("mug"), load_object("plate"))
+    settings = SceneSettings(
+        resolution=(48, 40),
+        images_per_scene=2,
+        uncertainty="spike",
+        ranges=RandomizationRanges(distractors=(0, 0)),
+    )
+    truncated = 0
+    for im in render_scene_images(objs, settings, 0, 0):
+        for inst in im.instances:
+            big, _ = _direct_padded_count(objs[inst.obj_id - 1], inst.cam_from_obj, im.camera)
+            big[40:80, 48:96] = False
+            assert inst.px_count_all == int(inst.mask.sum()) + int(big.sum())
+            truncated += int(big.any())
+    assert truncated >= 2  # this seed cuts objects at the border
 
 
 def test_spike_mode_with_a_background_folder(tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -39,6 +40,14 @@ def _poses(n, seed=0):
     return out
 
 
+def _project_cv(points_obj, cam_from_obj):
+    """(N, 2) pixels by ``cv2.projectPoints``, independent of the code under test."""
+    rvec = cv2.Rodrigues(np.asarray(cam_from_obj[:3, :3], dtype=np.float64))[0]
+    tvec = np.asarray(cam_from_obj[:3, 3], dtype=np.float64)
+    uv, _ = cv2.projectPoints(np.asarray(points_obj, dtype=np.float64), rvec, tvec, CAM.K, None)
+    return uv.reshape(-1, 2)
+
+
 def _in_image(uv):
     return np.all(np.isfinite(uv)) and 0 <= uv[0] < CAM.width and 0 <= uv[1] < CAM.height
 
@@ -57,8 +66,10 @@ def test_keypoint_maps_peak_at_projected_keypoints(name, count):
         t = InstanceTarget.from_pose(T, CAM, obj, keypoint_count=count, stds=fake_stds())
         maps = kosnet_targets([t], OUT, count)["keypoints"]
         assert maps.shape == (count, 16, 16) and maps.dtype == np.float32
+        expected = _project_cv(obj.keypoints(count), T)
+        np.testing.assert_allclose(t.keypoints_px, expected, atol=1e-9)
         for k in range(count):
-            uv = t.keypoints_px[k]
+            uv = expected[k]
             if not _in_image(uv):
                 continue
             i, j = np.unravel_index(np.argmax(maps[k]), maps[k].shape)
@@ -165,8 +176,13 @@ def test_dope_targets_peak_at_cuboid_corners():
     t = InstanceTarget.from_pose(T, CAM, box, keypoint_count=9)
     maps = dope_targets([t], OUT)
     assert maps["beliefs"].shape == (9, 16, 16) and maps["affinities"].shape == (16, 16, 16)
+    # The corners from the mesh's bounds, in the documented order (x = max if i & 4, y if i & 2, z if i & 1).
+    lo, hi = box.mesh.bounds
+    corners = np.array([[(lo, hi)[(i >> s) & 1][a] for a, s in enumerate((2, 1, 0))] for i in range(8)])
+    expected = _project_cv(np.vstack([corners, corners.mean(axis=0)]), T)
+    np.testing.assert_allclose(t.cuboid_px, expected, atol=1e-9)
     for k in range(9):
-        uv = t.cuboid_px[k]
+        uv = expected[k]
         if not _in_image(uv):
             continue
         i, j = np.unravel_index(np.argmax(maps["beliefs"][k]), (16, 16))

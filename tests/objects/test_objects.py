@@ -129,4 +129,12 @@ def test_points_are_deterministic_and_on_the_surface():
     assert a.shape == (500, 3)
     lo, hi = mug.bbox
     assert np.all(a >= lo - 1e-12) and np.all(a <= hi + 1e-12)
+    # On the surface: the distance to the nearest triangle (every pair, no rtree needed) is round-off.
+    # A sample is a barycentric mix of a triangle's corners in float64, so it lies within ~1e-16 m of
+    # it; 1e-12 m is far below any real offset (a 1 um jitter gives 3e-6 m here).
+    tris = mug.mesh.triangles
+    pairs = np.repeat(a, len(tris), axis=0)
+    nearest = trimesh.triangles.closest_point(np.tile(tris, (len(a), 1, 1)), pairs)
+    dist = np.linalg.norm(nearest - pairs, axis=1).reshape(len(a), len(tris)).min(axis=1)
+    assert dist.max() < 1e-12
     assert not np.array_equal(a, mug.points(500, seed=2))

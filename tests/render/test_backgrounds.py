@@ -20,6 +20,7 @@ from kosnet.render import (
     random_material,
 )
 from kosnet.render.backgrounds import BACKGROUND_KINDS
+from kosnet.render.distractors import DISTRACTOR_KINDS
 
 from .reference import make_pose
 
@@ -91,7 +92,7 @@ def test_random_distractors_are_reproducible_closed_and_sized(camera):
         assert isinstance(material, Material)
         assert mesh.is_volume  # closed and outward-wound (back faces may be culled)
         extent = mesh.extents.max()
-        assert 0.01 < extent <= 0.1 + 1e-9
+        assert 0.04 - 1e-9 <= extent <= 0.1 + 1e-9  # size_m is the range of the largest extent
         assert np.abs(mesh.bounds.mean(axis=0)).max() < 0.25 * extent  # centred on its origin
         objects.append(
             SceneObject(
@@ -102,6 +103,24 @@ def test_random_distractors_are_reproducible_closed_and_sized(camera):
     assert 0 < textured < len(objects)
     res = Renderer(camera).render(Scene(objects, background=(0.5, 0.5, 0.5)))
     assert len(np.unique(res.instance)) >= 10
+
+
+def test_every_distractor_kind_has_its_largest_extent_within_size_m():
+    size_m = (0.04, 0.1)
+    extents: dict[str, list[float]] = {kind: [] for kind in DISTRACTOR_KINDS}
+    for seed in range(300):
+        # The kind is random_distractor's first draw from the generator (see kosnet.render.distractors).
+        kind = DISTRACTOR_KINDS[int(np.random.default_rng(seed).integers(0, len(DISTRACTOR_KINDS)))]
+        mesh, _ = random_distractor(np.random.default_rng(seed), size_m=size_m)
+        extents[kind].append(float(mesh.extents.max()))
+    for kind, values in extents.items():
+        assert len(values) >= 20, kind  # every kind is drawn often enough to see its range
+        assert size_m[0] - 1e-9 <= min(values) and max(values) <= size_m[1] + 1e-9, (kind, min(values))
+        assert max(values) - min(values) > 0.5 * (size_m[1] - size_m[0]), kind  # the range is used
+    # A range of one size leaves no room: every kind's largest extent is that size.
+    for seed in range(60):
+        mesh, _ = random_distractor(np.random.default_rng(seed), size_m=(0.05, 0.05))
+        assert mesh.extents.max() == pytest.approx(0.05, abs=1e-9), seed
 
 
 def test_random_materials_and_lights():

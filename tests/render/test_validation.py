@@ -133,3 +133,21 @@ def test_importing_the_package_creates_no_context_and_loads_no_moderngl():
     code = "import kosnet.render, sys; print('moderngl' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_vertices_are_rejected_and_cannot_hide_other_objects(camera, bad):
+    broken = trimesh.Trimesh([[0.0, 0.0, 0.0], [bad, 0.0, 0.0], [0.0, 0.1, 0.0]], [[0, 1, 2]], process=False)
+    with pytest.raises(RenderError, match="scene_object.model") as err:
+        SceneObject(broken, make_pose(t=(0.0, 0.0, 0.5)))
+    assert err.value.field == "scene_object.model" and "finite" in str(err.value)
+
+    class Model:  # anything with a .mesh is checked the same way
+        mesh = broken
+
+    with pytest.raises(RenderError, match="scene_object.model"):
+        SceneObject(Model(), make_pose(t=(0.0, 0.0, 0.5)))
+    # A good object 3 m away renders (the depth range is not the (0.01, 1) fallback).
+    far_box = SceneObject(trimesh.creation.box((0.3, 0.3, 0.3)), make_pose(t=(0.0, 0.0, 3.0)))
+    res = Renderer(camera).render(Scene([far_box]))
+    assert (res.instance == 0).sum() > 50 and res.far > 3.15
