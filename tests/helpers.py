@@ -15,6 +15,12 @@ def default_camera(width: int = 640, height: int = 480, f: float = 600.0) -> Cam
     return CameraIntrinsics(f, f, (width - 1) / 2.0, (height - 1) / 2.0, width, height)
 
 
+def anisotropic_camera() -> CameraIntrinsics:
+    """A camera with fx != fy and an off-centre principal point: a square camera hides fx / fy mix-ups
+    (fx used where sqrt(fx fy) or fy belongs), this one does not."""
+    return CameraIntrinsics(600.0, 540.0, 331.7, 228.4, 640, 480)
+
+
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
     """A uniformly random rotation matrix."""
     q = rng.normal(size=4)
@@ -74,6 +80,7 @@ def numerical_jacobian(fun, T: np.ndarray, eps: float = 1e-6, wrap_rows: tuple[i
 
 
 __all__ = [
+    "anisotropic_camera",
     "default_camera",
     "exp_se3",
     "look_at_pose",

@@ -205,13 +205,22 @@ def _any_rotation_to_minus_z(v: np.ndarray) -> np.ndarray:
 
 
 def _translation_from_center(
-    center_px: np.ndarray, radius_px: float, camera: CameraIntrinsics, R_s: float
+    center_px: np.ndarray, radius_px: float, camera: CameraIntrinsics, R_s: float, prefix: str = ""
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(unit ray r through the centre pixel, translation d r) from the centre and the circle's radius."""
+    """(unit ray r through the centre pixel, translation d r) from the centre and the circle's radius.
+
+    Errors name ``prefix + "center_px"`` / ``prefix + "radius_px"``.
+    """
+    field = f"{prefix}center_px"
+    try:
+        u, w = (float(c) for c in center_px)
+    except (TypeError, ValueError):
+        raise field_error(GeometryError, field, "2 finite pixel coordinates", center_px) from None
+    if not (math.isfinite(u) and math.isfinite(w)):
+        raise field_error(GeometryError, field, "2 finite pixel coordinates", [u, w])
     radius = float(radius_px)
     if not math.isfinite(radius) or radius <= 0.0:
-        raise field_error(GeometryError, "radius_px", "a positive finite radius", radius)
-    u, w = (float(c) for c in center_px)
+        raise field_error(GeometryError, f"{prefix}radius_px", "a positive finite radius", radius)
     ray = np.array([(u - camera.cx) / camera.fx, (w - camera.cy) / camera.fy, 1.0])
     r = ray / np.linalg.norm(ray)
     return r, R_s * math.sqrt(1.0 + (camera.focal_px / radius) ** 2) * r
@@ -235,22 +244,35 @@ def pose_from_kos(
 
     Returns:
         (4, 4) ``cam_from_obj``.
+
+    Raises:
+        GeometryError: naming the field (``kos.center_px``, ``kos.radius_px``, ``kos.azimuth``,
+            ``kos.elevation``, or the in-plane angle used): a centre that is not 2 finite numbers, a
+            radius that is not finite and positive, a non-finite angle. The unused in-plane angle is
+            not read.
     """
     if inplane not in ("auto", "x", "z"):
         raise field_error(KosnetError, "inplane", '"auto", "x" or "z"', inplane)
     R_s, _ = _check_object(obj)
-    r, t = _translation_from_center(params.center_px, params.radius_px, camera, R_s)
+    r, t = _translation_from_center(params.center_px, params.radius_px, camera, R_s, "kos.")
+    # A NaN would give a NaN pose and an infinity a bare "math domain error"; math.isfinite on the
+    # scalars keeps this hot path cheap. Only the in-plane angle actually used is checked.
+    if not math.isfinite(params.azimuth):
+        raise field_error(GeometryError, "kos.azimuth", "a finite angle in radians", params.azimuth)
+    if not math.isfinite(params.elevation):
+        raise field_error(GeometryError, "kos.elevation", "a finite angle in radians", params.elevation)
     v = viewpoint_vector(params.azimuth, params.elevation)
     R0 = _any_rotation_to_minus_z(v)
+    chosen = inplane
     if inplane == "auto":
         # |xy part| of R_v e_x is sqrt(1 - v_x^2) and of R_v e_z is sqrt(1 - v_z^2).
-        inplane = "z" if abs(v[2]) <= abs(v[0]) else "x"
-    if inplane == "x":
-        a0 = R0[:, 0]
-        phi = params.inplane_x - math.atan2(a0[1], a0[0])
-    else:
-        b0 = R0[:, 2]
-        phi = params.inplane_z - math.atan2(b0[1], b0[0])
+        chosen = "z" if abs(v[2]) <= abs(v[0]) else "x"
+    angle = params.inplane_x if chosen == "x" else params.inplane_z
+    if not math.isfinite(angle):
+        why = ' (inplane="auto" uses it at this viewpoint)' if inplane == "auto" else ""
+        raise field_error(GeometryError, f"kos.inplane_{chosen}", f"a finite angle in radians{why}", angle)
+    axis = R0[:, 0] if chosen == "x" else R0[:, 2]
+    phi = angle - math.atan2(axis[1], axis[0])
     c, s = math.cos(phi), math.sin(phi)
     Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     T = np.eye(4)
@@ -377,11 +399,24 @@ def poses_from_kos_z(
 
     Returns:
         ``(R, t)``: (N, 3, 3) rotations ``cam_from_obj[:3, :3]`` and the shared (3,) translation.
+
+    Raises:
+        GeometryError: a centre that is not 2 finite numbers, a radius that is not finite and positive,
+            a non-finite angle (naming it, e.g. ``azimuth[3]``), or elevations not parallel to azimuths.
     """
     R_s, _ = _check_object(obj)
     r, t = _translation_from_center(center_px, radius_px, camera, R_s)
+    if not math.isfinite(inplane_z):
+        raise field_error(GeometryError, "inplane_z", "a finite angle in radians", inplane_z)
     az = np.asarray(azimuth, dtype=np.float64).reshape(-1)
     el = np.asarray(elevation, dtype=np.float64).reshape(-1)
+    if el.size != az.size:
+        raise field_error(GeometryError, "elevation", f"{az.size} angles, one per azimuth", el.size)
+    for name, a in (("azimuth", az), ("elevation", el)):
+        finite = np.isfinite(a)
+        if not finite.all():
+            i = int(np.argmin(finite))
+            raise field_error(GeometryError, f"{name}[{i}]", "a finite angle in radians", float(a[i]))
     ce = np.cos(el)
     R0 = _any_rotation_to_minus_z(np.stack([ce * np.cos(az), ce * np.sin(az), np.sin(el)], axis=1))
     phi = float(inplane_z) - np.arctan2(R0[:, 1, 2], R0[:, 0, 2])

@@ -4,6 +4,7 @@ import math
 import subprocess
 import sys
 import textwrap
+import zlib
 
 import gtsam
 import numpy as np
@@ -11,17 +12,21 @@ import pytest
 
 from fusion.factors import (
     FactorError,
+    constant_velocity_covariance,
     constant_velocity_factor,
     gaussian_prior_factor,
     guarded,
     kos_factor,
     random_walk_covariance,
     random_walk_factor,
+    velocity_prior,
+    weak_pose_prior,
 )
 from fusion.likelihood import Calibration, KOSLikelihood
 from kosnet.errors import SchemaError
 from kosnet.geometry.se3 import exp_se3
 from tests.fusion._cases import detection_inputs, random_cam_from_obj, singular_cam_from_objs
+from tests.helpers import anisotropic_camera
 
 KEY = gtsam.symbol("x", 0)
 
@@ -73,12 +78,13 @@ def _likelihood(obj, cam_from_objs, rng, **kw):
 CASES = ["random", "hidden_handle", "no_north", "outliers", "calibrated"] + list(singular_cam_from_objs())
 
 
+@pytest.mark.parametrize("camera", [None, anisotropic_camera()], ids=["square", "anisotropic"])
 @pytest.mark.parametrize("case", CASES)
-def test_kos_factor_jacobian_matches_central_differences(case, mug, can):
-    rng = np.random.default_rng(abs(hash(case)) % 2**32)
+def test_kos_factor_jacobian_matches_central_differences(case, camera, mug, can):
+    rng = np.random.default_rng(zlib.crc32(case.encode()))  # hash(str) changes per process
     obj = mug
     poses = [random_cam_from_obj(rng) for _ in range(3)]
-    kw = {}
+    kw = {} if camera is None else {"camera": camera}  # None: simulate's default (fx = fy)
     if case in singular_cam_from_objs():
         poses[0] = singular_cam_from_objs()[case]
     elif case == "hidden_handle":
@@ -98,7 +104,7 @@ def test_kos_factor_jacobian_matches_central_differences(case, mug, can):
         (A,) = analytic_whitened_jacobians(factor, values)
         (N,) = numerical_whitened_jacobians(factor, values)
         scale = 1.0 + np.abs(N).max()
-        np.testing.assert_allclose(A, N, atol=2e-5 * scale, err_msg=f"{case}, trial {trial}")
+        np.testing.assert_allclose(A, N, atol=2e-5 * scale, err_msg=f"{case}, {camera}, trial {trial}")
 
 
 def test_symmetric_object_factor_is_finite_and_flat_in_yaw(can):
@@ -185,10 +191,71 @@ def test_constant_velocity_factor_jacobians_match_central_differences():
         np.testing.assert_allclose(A, N, atol=1e-5 * (1 + np.abs(N).max()))
 
 
-def test_random_walk_noise_scales_with_dt():
-    np.testing.assert_allclose(random_walk_covariance(0.5, 0.2, 0.1), np.diag([0.02] * 3 + [0.005] * 3))
-    f = random_walk_factor(1, 2, 0.1, 0.2, 0.1)
+@pytest.mark.parametrize("dt", [0.5, 1.0 / 30.0])
+def test_random_walk_noise_scales_with_dt(dt):
+    # docs/tracking.md: w ~ N(0, diag(q_rot^2 I3, q_m^2 I3) dt), [omega, v] order.
+    expected = np.diag([0.2**2 * dt] * 3 + [0.1**2 * dt] * 3)
+    np.testing.assert_allclose(random_walk_covariance(dt, 0.2, 0.1), expected, rtol=1e-12)
+    f = random_walk_factor(1, 2, dt, 0.2, 0.1)
     assert isinstance(f, gtsam.BetweenFactorPose3)
+    assert list(f.keys()) == [1, 2] and f.measured().equals(gtsam.Pose3(), 0.0)
+    np.testing.assert_allclose(f.noiseModel().covariance(), expected, rtol=1e-9)
+
+
+def _white_noise_acceleration(dt, q):
+    """[[q dt^3/3, q dt^2/2], [q dt^2/2, q dt]] per tangent component (docs/tracking.md), written out."""
+    cov = np.zeros((12, 12))
+    for i, qi in enumerate(q):
+        cov[i, i] = qi * dt**3 / 3.0
+        cov[i, i + 6] = cov[i + 6, i] = qi * dt**2 / 2.0
+        cov[i + 6, i + 6] = qi * dt
+    return cov
+
+
+@pytest.mark.parametrize("dt", [0.05, 0.7])
+def test_constant_velocity_covariance_is_the_white_noise_acceleration_closed_form(dt):
+    # q_i is the acceleration density squared: over dt = 1 the velocity's std is accel (docs).
+    expected = _white_noise_acceleration(dt, [1.3**2] * 3 + [0.2**2] * 3)
+    np.testing.assert_allclose(constant_velocity_covariance(dt, 1.3, 0.2), expected, rtol=1e-12, atol=0.0)
+    f = constant_velocity_factor(1, 2, 3, 4, dt, 1.3, 0.2)
+    np.testing.assert_allclose(f.noiseModel().covariance(), expected, rtol=1e-7, atol=1e-15)
+    # min_noise_dt_s: the noise is that of a 0.8 s step, while the prediction keeps the real dt.
+    floored = constant_velocity_factor(1, 2, 3, 4, dt, 1.3, 0.2, min_noise_dt_s=0.8)
+    np.testing.assert_allclose(
+        floored.noiseModel().covariance(), constant_velocity_covariance(0.8, 1.3, 0.2), rtol=1e-7, atol=1e-15
+    )
+    xi, v = np.array([0.1, -0.2, 0.05, 0.3, 0.0, -0.1]), np.array([0.5, 0.1, -0.3, 0.2, 0.4, -0.6])
+    values = gtsam.Values()
+    values.insert(1, gtsam.Pose3())
+    values.insert(3, gtsam.Pose3(exp_se3(xi)))
+    values.insert(2, v)
+    values.insert(4, v)
+    np.testing.assert_allclose(floored.unwhitenedError(values), np.r_[xi - dt * v, np.zeros(6)], atol=1e-12)
+
+
+def test_weak_pose_prior_and_velocity_prior_hold_their_mean_and_sigmas():
+    rng = np.random.default_rng(6)
+    X = exp_se3(rng.normal(size=6))
+    f = weak_pose_prior(KEY, X, 0.3, 0.02)
+    assert list(f.keys()) == [KEY]
+    np.testing.assert_allclose(f.prior().matrix(), X, atol=1e-12)
+    np.testing.assert_allclose(f.noiseModel().sigmas(), [0.3] * 3 + [0.02] * 3, rtol=1e-12)
+    values = gtsam.Values()
+    xi = rng.normal(size=6) * 0.01
+    values.insert(KEY, gtsam.Pose3(X @ exp_se3(xi)))
+    sig = np.array([0.3] * 3 + [0.02] * 3)
+    assert f.error(values) == pytest.approx(0.5 * np.sum((xi / sig) ** 2), rel=1e-6)
+
+    key = gtsam.symbol("v", 0)
+    mean, sigmas = rng.normal(size=6), np.array([0.5, 0.6, 0.7, 0.01, 0.02, 0.03])
+    g = velocity_prior(key, mean, sigmas)
+    assert list(g.keys()) == [key]
+    np.testing.assert_allclose(g.prior(), mean, rtol=0.0, atol=0.0)
+    np.testing.assert_allclose(g.noiseModel().sigmas(), sigmas, rtol=1e-12)
+    values = gtsam.Values()
+    dv = rng.normal(size=6) * 0.1
+    values.insert(key, mean + dv)
+    assert g.error(values) == pytest.approx(0.5 * np.sum((dv / sigmas) ** 2), rel=1e-9)
 
 
 def test_guard_turns_bad_shapes_and_nans_into_python_errors():

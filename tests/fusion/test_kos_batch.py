@@ -6,7 +6,17 @@ import pytest
 from fusion.kos_batch import inplane_z_from_north, kos_batch, poses_from_kos_batch
 from kosnet.geometry import kos_from_pose, kos_jacobian
 from tests.fusion._cases import random_cam_from_obj, singular_cam_from_objs
-from tests.helpers import default_camera, numerical_jacobian
+from tests.helpers import anisotropic_camera, default_camera, numerical_jacobian
+
+# fx != fy in the second camera: a square one hides fx / fy swaps and fx used for sqrt(fx fy).
+CAMERAS = pytest.mark.parametrize(
+    "cam", [default_camera(), anisotropic_camera()], ids=["square", "anisotropic"]
+)
+
+
+def wrapped_diff(a, b):
+    """|a - b| on the circle, radians."""
+    return np.abs((np.asarray(a) - np.asarray(b) + np.pi) % (2 * np.pi) - np.pi)
 
 
 @pytest.fixture(scope="module")
@@ -16,8 +26,8 @@ def poses():
     return np.stack(rand + list(singular_cam_from_objs().values()))
 
 
-def test_values_and_jacobians_match_the_scalar_kos_map(poses, mug):
-    cam = default_camera()
+@CAMERAS
+def test_values_and_jacobians_match_the_scalar_kos_map(poses, mug, cam):
     kb = kos_batch(
         poses, cam.fx, cam.fy, cam.cx, cam.cy, mug.bounding_radius, mug.north_point, jacobians=True
     )
@@ -27,9 +37,8 @@ def test_values_and_jacobians_match_the_scalar_kos_map(poses, mug):
         np.testing.assert_allclose(kb.center[i], k.center_px, atol=1e-9)
         np.testing.assert_allclose(kb.north[i], k.north_px, atol=1e-9)
         np.testing.assert_allclose([kb.radius[i], kb.elevation[i]], [k.radius_px, k.elevation], atol=1e-9)
-        np.testing.assert_allclose(
-            np.cos([kb.azimuth[i], kb.inplane_x[i]]), np.cos([k.azimuth, k.inplane_x]), atol=1e-9
-        )
+        diff = wrapped_diff([kb.azimuth[i], kb.inplane_x[i]], [k.azimuth, k.inplane_x])
+        assert np.all(diff < 1e-9), (i, diff)
         J = kos_jacobian(T, cam, mug)
         mine = np.vstack(
             [
@@ -62,8 +71,8 @@ def test_definedness_gradients_match_central_differences(poses, mug):
         )
 
 
-def test_inverse_round_trips_with_either_inplane_angle(poses, mug):
-    cam = default_camera()
+@CAMERAS
+def test_inverse_round_trips_with_either_inplane_angle(poses, mug, cam):
     kb = kos_batch(poses[:60], cam.fx, cam.fy, cam.cx, cam.cy, mug.bounding_radius, mug.north_point)
     for use_z in (False, True):
         ip = (
@@ -87,8 +96,8 @@ def test_inverse_round_trips_with_either_inplane_angle(poses, mug):
         np.testing.assert_allclose(back, poses[:60], atol=1e-9)
 
 
-def test_inplane_z_from_the_north_pixel_is_exact(poses, mug):
-    cam = default_camera()
+@CAMERAS
+def test_inplane_z_from_the_north_pixel_is_exact(poses, mug, cam):
     for T in poses[:30]:
         k = kos_from_pose(T, cam, mug)
         assert np.cos(inplane_z_from_north(k.center_px, k.north_px, cam) - k.inplane_z) == pytest.approx(

@@ -1,6 +1,8 @@
 """The KOS representation (DESIGN section 4): round trips, singular cases, outside references."""
 
+import dataclasses
 import math
+import re
 
 import cv2
 import numpy as np
@@ -11,12 +13,20 @@ from scipy.spatial.transform import Rotation
 
 from kosnet.errors import GeometryError
 from kosnet.geometry import KOS_ROWS, CameraIntrinsics, KOSParams, kos_from_pose, kos_jacobian, pose_from_kos
-from kosnet.geometry.kos import viewpoint_vector
+from kosnet.geometry.kos import poses_from_kos_z, viewpoint_vector
 from kosnet.objects import load_object
-from tests.helpers import default_camera, look_at_pose, numerical_jacobian, random_pose_in_view
+from tests.helpers import (
+    anisotropic_camera,
+    default_camera,
+    look_at_pose,
+    numerical_jacobian,
+    random_pose_in_view,
+)
 
 MUG = load_object("mug")
 CAM = default_camera()
+ANISO = anisotropic_camera()  # fx != fy: a square camera hides fx / fy mix-ups
+CAMERAS = pytest.mark.parametrize("camera", [CAM, ANISO], ids=["square", "anisotropic"])
 TWO_PI = 2 * math.pi
 
 
@@ -58,9 +68,9 @@ def angle_diff(a, b):
     return abs((a - b + math.pi) % TWO_PI - math.pi)
 
 
-def assert_matches_independent(T, tol=1e-7):
-    p = kos_from_pose(T, CAM, MUG)
-    ref = independent_kos(T, CAM, MUG)
+def assert_matches_independent(T, tol=1e-7, camera=CAM):
+    p = kos_from_pose(T, camera, MUG)
+    ref = independent_kos(T, camera, MUG)
     np.testing.assert_allclose(p.center_px, ref["center"], atol=1e-7)
     np.testing.assert_allclose(p.north_px, ref["north"], atol=1e-7)
     assert p.radius_px == pytest.approx(ref["radius"], abs=1e-9)
@@ -77,10 +87,19 @@ def assert_matches_independent(T, tol=1e-7):
     assert -math.pi / 2 <= p.elevation <= math.pi / 2
 
 
-def test_random_poses_match_independent_implementation():
+@CAMERAS
+def test_random_poses_match_independent_implementation(camera):
     rng = np.random.default_rng(3)
     for _ in range(200):
-        assert_matches_independent(random_pose_in_view(rng))
+        assert_matches_independent(random_pose_in_view(rng), camera=camera)
+
+
+def test_project_matches_cv2_project_points():
+    rng = np.random.default_rng(8)
+    p = np.column_stack([rng.uniform(-0.5, 0.5, (50, 2)), rng.uniform(0.2, 3.0, 50)])
+    for camera in (CAM, ANISO):
+        uv, _ = cv2.projectPoints(p, np.zeros(3), np.zeros(3), camera.K, None)
+        np.testing.assert_allclose(camera.project(p), uv[:, 0], atol=1e-9)
 
 
 quat = st.tuples(*[st.floats(-1, 1, allow_nan=False) for _ in range(4)]).filter(
@@ -95,17 +114,18 @@ quat = st.tuples(*[st.floats(-1, 1, allow_nan=False) for _ in range(4)]).filter(
     y=st.floats(-0.3, 0.3),
     z=st.floats(0.3, 3.0),
     mode=st.sampled_from(["auto", "x", "z"]),
+    camera=st.sampled_from([CAM, ANISO]),
 )
-def test_round_trip_property(q, x, y, z, mode):
+def test_round_trip_property(q, x, y, z, mode, camera):
     T = np.eye(4)
     T[:3, :3] = Rotation.from_quat(q).as_matrix()  # scipy: xyzw
     T[:3, 3] = [x, y, z]
-    p = kos_from_pose(T, CAM, MUG)
+    p = kos_from_pose(T, camera, MUG)
     v = viewpoint_vector(p.azimuth, p.elevation)
     conditioning = {"x": math.sqrt(1 - v[0] ** 2), "z": math.sqrt(1 - v[2] ** 2)}
     if mode != "auto" and conditioning[mode] < 1e-3:
         return  # the chosen angle is undefined here; "auto" covers this pose
-    T2 = pose_from_kos(p, CAM, MUG, inplane=mode)
+    T2 = pose_from_kos(p, camera, MUG, inplane=mode)
     scale = 1.0 if mode == "auto" else max(1.0, 1e-3 / conditioning[mode])
     np.testing.assert_allclose(T2, T, atol=1e-11 * scale)
 
@@ -186,22 +206,23 @@ def test_behind_camera_and_inside_sphere_raise():
         kos_jacobian(T, CAM, MUG)
 
 
-def _kos_vector(T):
-    p = kos_from_pose(T, CAM, MUG)
+def _kos_vector(T, camera=CAM):
+    p = kos_from_pose(T, camera, MUG)
     return np.array(
         [*p.center_px, p.radius_px, p.azimuth, p.elevation, p.inplane_x, p.inplane_z, *p.north_px]
     )
 
 
-def test_jacobian_matches_central_differences():
+@CAMERAS
+def test_jacobian_matches_central_differences(camera):
     rng = np.random.default_rng(11)
     assert len(KOS_ROWS) == 9
     poses = [random_pose_in_view(rng) for _ in range(30)]
     poses += [look_at_pose(np.array([1.0, 0.0, 0.0]), 0.5, 0.3), look_at_pose(np.array([0.2, 1.0, 0.8]), 0.5)]
     for T in poses:
-        J = kos_jacobian(T, CAM, MUG)
-        Jn = numerical_jacobian(_kos_vector, T, wrap_rows=(3, 5, 6))
-        p = kos_from_pose(T, CAM, MUG)
+        J = kos_jacobian(T, camera, MUG)
+        Jn = numerical_jacobian(lambda T: _kos_vector(T, camera), T, wrap_rows=(3, 5, 6))
+        p = kos_from_pose(T, camera, MUG)
         v = viewpoint_vector(p.azimuth, p.elevation)
         rows = [0, 1, 2, 4, 7, 8]
         if abs(v[2]) < 0.99:
@@ -210,13 +231,10 @@ def test_jacobian_matches_central_differences():
             rows += [5]
         scale = np.maximum(1.0, np.abs(Jn[rows]))
         np.testing.assert_allclose(J[rows] / scale, Jn[rows] / scale, atol=2e-6)
-    assert np.all(np.isfinite(kos_jacobian(look_at_pose(np.array([0.0, 0.0, 1.0]), 0.6), CAM, MUG)))
+    assert np.all(np.isfinite(kos_jacobian(look_at_pose(np.array([0.0, 0.0, 1.0]), 0.6), camera, MUG)))
 
 
 def test_batched_poses_match_pose_from_kos():
-    from kosnet.geometry.kos import poses_from_kos_z
-    from kosnet.objects import load_object
-
     rng = np.random.default_rng(3)
     mug = load_object("mug")
     camera = CameraIntrinsics(160.0, 150.0, 60.0, 66.0, 128, 128)
@@ -238,3 +256,71 @@ def test_batched_poses_match_pose_from_kos():
         T = pose_from_kos(params, camera, mug, inplane="z")
         np.testing.assert_allclose(R[i], T[:3, :3], atol=1e-12)
         np.testing.assert_allclose(t, T[:3, 3], atol=1e-12)
+
+
+# A general viewpoint: "auto" uses inplane_x here (|v_z| > |v_x|).
+_GENERAL = kos_from_pose(look_at_pose(np.array([0.3, 0.5, 0.4]), 0.7, 0.2), CAM, MUG)
+NAN, INF = math.nan, math.inf
+
+
+def _bad(field, value, modes="auto x z"):
+    """A pytest.param: KOS field -> value, the inplane modes that read it, the field the error names."""
+    return pytest.param({field: value}, modes, f"kos.{field}", id=f"{field}={value!r}".replace(" ", ""))
+
+
+@pytest.mark.parametrize(
+    ("change", "modes", "field"),
+    [
+        _bad("azimuth", NAN),
+        _bad("azimuth", -INF),
+        _bad("elevation", NAN),
+        _bad("elevation", INF),
+        _bad("center_px", [NAN, 240.0]),
+        _bad("center_px", [320.0, INF]),
+        _bad("center_px", [1.0, 2.0, 3.0]),
+        _bad("center_px", 320.0),
+        _bad("radius_px", NAN),
+        _bad("inplane_x", NAN, "auto x"),
+        _bad("inplane_x", INF, "auto x"),
+        _bad("inplane_z", NAN, "z"),
+        _bad("inplane_z", -INF, "z"),
+    ],
+)
+def test_pose_from_kos_rejects_non_finite_input_naming_the_field(change, modes, field):
+    params = dataclasses.replace(_GENERAL, **change)
+    for mode in modes.split():
+        with pytest.raises(GeometryError, match=f"^{field}: expected") as info:
+            pose_from_kos(params, CAM, MUG, inplane=mode)
+        assert info.value.field == field, mode
+
+
+@pytest.mark.parametrize(("change", "mode"), [({"inplane_z": NAN}, "auto"), ({"inplane_x": INF}, "z")])
+def test_pose_from_kos_ignores_a_bad_inplane_angle_it_does_not_use(change, mode):
+    T = pose_from_kos(dataclasses.replace(_GENERAL, **change), CAM, MUG, inplane=mode)
+    np.testing.assert_allclose(T, pose_from_kos(_GENERAL, CAM, MUG, inplane=mode), atol=0.0)
+
+
+def test_auto_mode_names_the_inplane_angle_it_chose():
+    at_x_on_ray = kos_from_pose(look_at_pose(np.array([1.0, 0.1, 0.2]), 0.6, 0.4), CAM, MUG)
+    with pytest.raises(GeometryError, match=r'^kos\.inplane_z: .*inplane="auto" uses it'):
+        pose_from_kos(dataclasses.replace(at_x_on_ray, inplane_z=NAN), CAM, MUG, inplane="auto")
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        pytest.param({"azimuth": [0.1, NAN, 0.3]}, "azimuth[1]", id="azimuth[1]=nan"),
+        pytest.param({"elevation": [0.1, 0.2, INF]}, "elevation[2]", id="elevation[2]=inf"),
+        pytest.param({"inplane_z": NAN}, "inplane_z", id="inplane_z=nan"),
+        pytest.param({"center_px": [NAN, 1.0]}, "center_px", id="center_px=nan"),
+        pytest.param({"radius_px": INF}, "radius_px", id="radius_px=inf"),
+        pytest.param({"elevation": [0.1, 0.2]}, "elevation", id="elevation-not-parallel"),
+    ],
+)
+def test_batched_poses_reject_non_finite_input_naming_the_field(args, field):
+    kw = {"center_px": [300.0, 200.0], "radius_px": 40.0, "inplane_z": 1.0}
+    kw |= {"azimuth": [0.1, 0.2, 0.3], "elevation": [0.1, 0.2, 0.3]} | args
+    kw = {k: np.asarray(v) if isinstance(v, list) else v for k, v in kw.items()}
+    with pytest.raises(GeometryError, match=f"^{re.escape(field)}: expected") as info:
+        poses_from_kos_z(camera=CAM, obj=MUG, **kw)
+    assert info.value.field == field
