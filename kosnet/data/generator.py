@@ -71,7 +71,8 @@ _log = logging.getLogger(__name__)
 RENDER_FORMAT = "kosnet-render/2"
 """What the generator writes, as part of the dataset identity: a dataset of another format is not resumed.
 2: ``px_count_all`` and ``visib_fract`` count the silhouette outside the image (BOP's padded canvas),
-``bbox_obj`` follows the pixel-centre convention, distractor cones and cylinders reach their drawn size."""
+``bbox_obj`` follows the pixel-centre convention, distractor cones and cylinders reach their drawn size,
+and FD elevation spreads near a pole are integrated (they were 0 at the pole)."""
 STALE_TMP_S = 600.0
 """Temporary files of dataset-level writes (``models/``, ``camera.json``, ``kosnet_render.json``) older than
 this (seconds) are leftovers of a killed run and removed; younger ones may belong to a concurrent shard."""

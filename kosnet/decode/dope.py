@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 
 from kosnet.decode.peaks import cell_to_pixel, find_peaks, sample_bilinear
+from kosnet.errors import KosnetError, field_error
 from kosnet.geometry import CameraIntrinsics
 from kosnet.objects import ObjectModel
 
@@ -25,6 +26,23 @@ class DopeDetection:
     center_px: np.ndarray
     n_points: int
     reprojection_error_px: float
+
+
+def _head(maps: Mapping[str, np.ndarray], head: str, per_object: int, n_obj: int) -> np.ndarray:
+    """One DOPE head, checked: present, (per_object * n_obj, h, w) and finite."""
+    if head not in maps:
+        raise KosnetError(
+            f"maps.{head}: expected the head (a DOPE output), found only {sorted(maps)}", field=f"maps.{head}"
+        )
+    vol = np.asarray(maps[head])
+    if vol.ndim != 3 or vol.shape[0] != per_object * n_obj:
+        expected = f"(C, h, w) with C = {per_object} x {n_obj} objects"
+        raise field_error(KosnetError, f"maps.{head}", expected, f"shape {vol.shape}")
+    if not np.all(np.isfinite(vol)):
+        raise KosnetError(
+            f"maps.{head}: expected finite belief maps, found NaN or infinity", field=f"maps.{head}"
+        )
+    return vol
 
 
 def decode_dope(
@@ -44,8 +62,8 @@ def decode_dope(
     angle, within the corner's distance), and every centroid with at least 4 corners gets a pose from
     ``cv2.solvePnP`` on the 8 cuboid corners plus the centroid (EPnP, then iterative refinement).
     """
-    beliefs_all = np.asarray(maps["beliefs"])
-    aff_all = np.asarray(maps["affinities"])
+    beliefs_all = _head(maps, "beliefs", 9, len(objects))
+    aff_all = _head(maps, "affinities", 16, len(objects))
     out: list[DopeDetection] = []
     for j, obj in enumerate(objects):
         beliefs = beliefs_all[9 * j : 9 * (j + 1)]

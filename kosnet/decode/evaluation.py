@@ -103,8 +103,10 @@ class EvalResult:
 
     def calibration(self) -> dict[str, Any]:
         """Azimuth calibration over objects without continuous symmetry: 90% coverage and mean NLL."""
-        hists = [h for r in self.objects.values() if not r.symmetric for h in r.azimuth_hists]
-        truth = [a for r in self.objects.values() if not r.symmetric for a in r.azimuth_true]
+        # The samples are gathered only for objects without continuous symmetry (discrete ones such
+        # as the box count: their azimuth is defined up to the symmetry, which the histogram can hold).
+        hists = [h for r in self.objects.values() for h in r.azimuth_hists]
+        truth = [a for r in self.objects.values() for a in r.azimuth_true]
         if not hists:
             return {"coverage_90": None, "nll": None, "n": 0}
         H = np.stack(hists)

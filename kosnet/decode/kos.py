@@ -26,6 +26,7 @@ from kosnet.errors import KosnetError, field_error
 from kosnet.geometry import CameraIntrinsics, KOSParams, kos_jacobian, pose_from_kos
 from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
 from kosnet.geometry.kos import inplane_z_from_north
+from kosnet.geometry.se3 import validate_pose
 from kosnet.objects import ObjectModel
 from kosnet.schema import Detection
 
@@ -101,7 +102,14 @@ class DecodeConfig:
 
 
 def histogram_mean_std(hist: np.ndarray, circular: bool, lo: float, hi: float) -> tuple[float, float]:
-    """Mean and standard deviation (radians) of a histogram over [lo, hi) (circular: about its peak)."""
+    """Mean and standard deviation (radians) of a histogram over [lo, hi) (circular: about its peak).
+
+    The histogram is read as a piecewise-constant density (each bin's mass spread evenly over the bin),
+    so the variance is that of the bin centres plus width^2 / 12. This is a deliberate floor: a
+    network's one-bin spike is not a zero spread but "somewhere in this 5-degree bin" (std 1.44 deg).
+    For a Gaussian sampled at the bin centres (the training targets, DESIGN section 5) it reads the
+    spread slightly wide: 2.7-3.0 deg for a 2.5-degree target, 5.2 for 5, 10.1 for 10.
+    """
     h = np.clip(np.asarray(hist, dtype=np.float64), 0.0, None)
     n = h.size
     width = (hi - lo) / n
@@ -253,6 +261,7 @@ def gaussian_pose(
     prior_rot_std_rad: float = math.pi,
     prior_trans_std_m: float = 1.0,
     north_arm: bool = True,
+    at: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The Gaussian pose approximation of a detection: (cam_from_object, 6x6 covariance).
 
@@ -260,8 +269,12 @@ def gaussian_pose(
     azimuth, elevation, and either the north point or in-plane-x, never both: they measure the same
     in-plane rotation), W their inverse variances (angles from the histograms' spreads) and P a weak
     prior (``prior_rot_std_rad``, ``prior_trans_std_m``) that keeps unobservable directions finite.
+    J is taken at the MAP pose of :func:`map_pose`, or at ``at`` (a cam_from_object from elsewhere,
+    such as DOPE's PnP pose), which is then the pose returned.
     """
     T, use = map_pose(det, camera, obj, north_arm=north_arm)
+    if at is not None:
+        T = validate_pose(at, "at")
     J = kos_jacobian(T, camera, obj)
     _, el_std = histogram_mean_std(det.elevation_hist, False, -math.pi / 2, math.pi / 2)
     _, az_std = histogram_mean_std(det.azimuth_hist, True, 0.0, 2 * math.pi)
@@ -305,13 +318,14 @@ def _block(maps: Mapping[str, np.ndarray], head: str, j: int, n_obj: int) -> np.
     vol = np.asarray(maps[head])
     if vol.ndim != 3 or vol.shape[0] % n_obj:
         raise KosnetError(f"maps.{head}: expected (C, h, w) with C a multiple of {n_obj}, found {vol.shape}")
-    if j == 0 and not np.all(np.isfinite(vol)):
+    c = vol.shape[0] // n_obj
+    block = vol[j * c : (j + 1) * c]
+    if not np.all(np.isfinite(block)):  # each object's own channels, as it is decoded (``only`` skips some)
         # A diverged or broken network: its peaks (inf) or their absence (NaN) would mean nothing.
         raise KosnetError(
             f"maps.{head}: expected finite belief maps, found NaN or infinity", field=f"maps.{head}"
         )
-    c = vol.shape[0] // n_obj
-    return vol[j * c : (j + 1) * c]
+    return block
 
 
 def _associate(
@@ -460,7 +474,7 @@ def decode_kosnet(
 
 def to_original_camera(
     det: Detection,
-    scale: float,
+    scale: float | tuple[float, float],
     pad: tuple[int, int],
     original: CameraIntrinsics,
     obj: ObjectModel | None = None,
@@ -469,15 +483,20 @@ def to_original_camera(
 ) -> Detection:
     """Map a detection from the letterboxed network input back to the original image.
 
-    Pixels map as u = (u_in - pad + 0.5) / scale - 0.5; covariances scale by 1 / scale^2. The pose does
-    not change (both cameras see the same rays), except that it is recomputed when ``obj`` is given
-    (with ``north_arm`` as in :func:`gaussian_pose`).
+    Pixels map as u = (u_in - pad + 0.5) / s - 0.5 per axis; covariances scale by 1 / s^2. ``scale`` is
+    one s for both axes or (s_x, s_y): the letterbox resizes to whole pixels, so its exact per-axis
+    scales are ``boxed.fx / original.fx`` and ``boxed.fy / original.fy`` (the nominal scale that
+    :meth:`CameraIntrinsics.letterboxed` returns is off by up to half a pixel across the image when
+    the size does not divide). The pose and its covariance do not change (both cameras see the same
+    rays), unless ``obj`` is given: then they are recomputed by :func:`gaussian_pose` (with
+    ``north_arm``) from the mapped pixels.
     """
 
-    # The letterbox is a crop: u_in = scale (u + 0.5) - 0.5 + pad.
-    offset = 0.5 * scale - 0.5 + np.asarray(pad, dtype=np.float64)
-    out = crop_to_original(det, np.array([[scale, 0.0, offset[0]], [0.0, scale, offset[1]]]))
+    sx, sy = (scale, scale) if np.isscalar(scale) else (float(scale[0]), float(scale[1]))
+    # The letterbox is a crop: u_in = s (u + 0.5) - 0.5 + pad.
+    ox, oy = 0.5 * sx - 0.5 + float(pad[0]), 0.5 * sy - 0.5 + float(pad[1])
+    out = crop_to_original(det, np.array([[sx, 0.0, ox], [0.0, sy, oy]]))
     if obj is not None and det.cam_from_object is not None:
         T, C = gaussian_pose(out, original, obj, north_arm=north_arm)
-        out = replace(out, cam_from_object=T, pose_covariance=C)
-    return out
+        return replace(out, cam_from_object=T, pose_covariance=C)
+    return replace(out, cam_from_object=det.cam_from_object, pose_covariance=det.pose_covariance)

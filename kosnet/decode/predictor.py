@@ -95,8 +95,8 @@ def dope_as_detection(
         north_px=kos.north_px,
         north_cov_px2=np.eye(2) * px_var,
     )
-    T, C = gaussian_pose(det, camera, obj)
-    return replace(det, cam_from_object=d.cam_from_object, pose_covariance=C)
+    T, C = gaussian_pose(det, camera, obj, at=d.cam_from_object)  # the covariance at the PnP pose
+    return replace(det, cam_from_object=T, pose_covariance=C)
 
 
 @dataclass(frozen=True)
@@ -143,6 +143,9 @@ class Prediction:
         view: the detections in the original image's camera.
         maps: head -> (C, h, w) float32 belief maps of the letterboxed input.
         input_camera: intrinsics of the letterboxed network input; ``scale``/``pad`` map it back.
+        scale: the letterbox's nominal scale (``CameraIntrinsics.letterboxed``); the exact per-axis
+            scales of the whole-pixel resize are ``input_camera.fx / view.camera.fx`` and the same in y.
+        pad: the offset of the resized image in the network input, pixels.
     """
 
     view: View
@@ -312,11 +315,14 @@ class Predictor:
         from kosnet.data.dataset import letterbox
 
         image = validate_image(image, camera)
+        if isinstance(objects, str):  # one name, not its letters
+            objects = (objects,)
         if objects is not None:
             for name in objects:
                 self.object_model(name)
         boxed, boxed_cam = letterbox(image, camera, self.input_size)
         _, scale, pad = camera.letterboxed(*self.input_size)
+        axis_scales = (boxed_cam.fx / camera.fx, boxed_cam.fy / camera.fy)  # exact: whole-pixel resize
         maps = self.run_maps([boxed])[0]
         detections: list[Detection] = []
         if self.arch == "dope":
@@ -326,12 +332,14 @@ class Predictor:
                     det = dope_as_detection(d, boxed_cam, obj, self.bins)
                 except Exception:  # noqa: BLE001 - an impossible PnP pose is not a detection
                     continue
-                detections.append(to_original_camera(det, scale, pad, camera, obj))
+                detections.append(to_original_camera(det, axis_scales, pad, camera))  # keeps the PnP pose
         else:
             for det in decode_kosnet(maps, self.objects, boxed_cam, self.decode_config, only=objects):
                 obj = self.object_model(det.object)
                 north_arm = self.decode_config.use_north_arm
-                detections.append(to_original_camera(det, scale, pad, camera, obj, north_arm=north_arm))
+                detections.append(
+                    to_original_camera(det, axis_scales, pad, camera, obj, north_arm=north_arm)
+                )
         if objects is not None:
             detections = [d for d in detections if d.object in set(objects)]
         if self.zoom_config.enabled and self.arch != "dope":

@@ -118,6 +118,12 @@ class TrainConfig:
         ):
             raise field_error(TrainConfigError, "angle_ce", "a finite weight >= 0", self.angle_ce)
         object.__setattr__(self, "angle_ce", float(self.angle_ce))
+        if self.arch == "dope" and self.angle_ce > 0:
+            raise TrainConfigError(
+                "angle_ce: the DOPE baseline has no angle heads, so its weight must be 0, "
+                f"found {self.angle_ce:g}",
+                field="angle_ce",
+            )
         if self.precision not in PRECISIONS:
             raise field_error(TrainConfigError, "precision", f"one of {list(PRECISIONS)}", self.precision)
         if self.device not in ("auto", "cpu", "cuda"):

@@ -11,7 +11,8 @@ Model choices (see docs/uncertainty.md for the measurements behind the defaults)
 
 - renders are supersampled (``ssaa``) so that silhouettes move smoothly with sub-pixel motion;
 - the differences are box-averaged onto an analysis grid of about ``grid_px`` pixels on the longer
-  side, and each grid cell counts as one measurement: the mismatch between a rendered model and a
+  side (an integer block; the information is then scaled to a grid of exactly ``grid_px`` cells),
+  and each grid cell counts as one measurement: the mismatch between a rendered model and a
   real image is correlated over a fixed fraction of the image, not independent per sensor pixel, so
   the information does not grow with resolution (at 128 x 128, the reference size, this is a no-op);
 - ``pixel_sigma`` stands for model mismatch (shape, material, lighting), not sensor noise; its default
@@ -223,6 +224,18 @@ def grid_block(camera: Any, grid_px: int | None) -> int:
     return max(1, round(max(camera.width, camera.height) / int(grid_px)))
 
 
+def _grid_count_scale(camera: Any, grid_px: int | None) -> float:
+    """The information sums over grid cells, and an integer block gives a longer side of
+    ``max(W, H) // block`` cells, anywhere in about (2/3, 4/3) x ``grid_px``: scaling by the squared
+    ratio gives the information of a grid of exactly ``grid_px`` cells on the longer side, so that it
+    does not depend on the image's resolution (1 when the block divides the image exactly)."""
+    if grid_px is None:
+        return 1.0
+    block = grid_block(camera, grid_px)
+    cells = max(camera.width // block, camera.height // block)
+    return (int(grid_px) / cells) ** 2
+
+
 def image_jacobian(
     renderer: Any,
     scene: Any,
@@ -382,7 +395,7 @@ def pose_information(
     )
     flat = J.reshape(-1, 6).astype(np.float64)
     L = flat.T @ flat / (sigma * sigma)
-    L = 0.5 * (L + L.T)
+    L = 0.5 * (L + L.T) * _grid_count_scale(renderer.camera, grid_px)
     if not outside and not np.any(flat):
         warnings.warn(
             f"pose_information: no pixel changes when target {target} moves (it is fully hidden or "

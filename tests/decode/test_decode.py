@@ -8,6 +8,7 @@ import pytest
 from kosnet.data.targets import InstanceTarget, TargetConfig, dope_targets, kosnet_targets
 from kosnet.decode import DecodeConfig, decode_kosnet, gaussian_pose, to_original_camera
 from kosnet.decode.dope import decode_dope
+from kosnet.errors import KosnetError
 from kosnet.geometry import CameraIntrinsics, kos_from_pose
 from kosnet.geometry.bins import LogDensity, circular_bins, elevation_bins
 from kosnet.geometry.se3 import local, rotation_angle
@@ -404,3 +405,69 @@ def test_a_far_off_principal_point_still_gives_a_valid_pose_covariance():
     assert np.allclose(checked.pose_covariance, C)
     _, C_normal = gaussian_pose(det, CAM, mug)
     assert np.linalg.eigvalsh(C_normal)[0] > 1e-10 * np.trace(C_normal)  # the floor leaves these alone
+
+
+def test_the_dope_detection_keeps_the_pnp_pose_and_its_covariance_is_taken_there():
+    from kosnet.decode.predictor import dope_as_detection
+    from kosnet.geometry import kos_jacobian
+
+    mug = load_object("mug")
+    T = mug_pose(azimuth_deg=70, elevation_deg=25)
+    maps = dope_targets([InstanceTarget.from_pose(T, CAM, mug, keypoint_count=9)], OUT_HW, TargetConfig())
+    (d,) = decode_dope(maps, [mug], CAM)
+    det = dope_as_detection(d, CAM, mug, (36, 72, 72))
+    np.testing.assert_allclose(det.cam_from_object, d.cam_from_object, atol=1e-12)  # re-orthonormalised
+    # The covariance is the Gaussian one linearised at the PnP pose: (J^T W J + P)^-1 with J there.
+    _, C_at = gaussian_pose(det, CAM, mug, at=d.cam_from_object)
+    np.testing.assert_allclose(det.pose_covariance, C_at, rtol=1e-9)
+    T_map, C_map = gaussian_pose(det, CAM, mug)
+    assert not np.allclose(T_map, d.cam_from_object, atol=1e-9)  # the histograms' MAP is elsewhere
+    assert np.all(np.isfinite(kos_jacobian(d.cam_from_object, CAM, mug)))
+
+
+def test_a_bad_dope_map_is_named_not_an_index_or_key_error():
+    mug, plate = load_object("mug"), load_object("plate")
+    inst = InstanceTarget.from_pose(mug_pose(), CAM, mug, keypoint_count=9)
+    maps = dope_targets([inst], OUT_HW, TargetConfig())
+    with pytest.raises(KosnetError, match=r"^maps\.beliefs: expected \(C, h, w\) with C = 9 x 2"):
+        decode_dope(maps, [mug, plate], CAM)
+    with pytest.raises(KosnetError, match=r"^maps\.affinities: expected the head"):
+        decode_dope({"beliefs": maps["beliefs"]}, [mug], CAM)
+    bad = dict(maps, beliefs=np.where(maps["beliefs"] > 0.5, np.nan, maps["beliefs"]))
+    with pytest.raises(KosnetError, match="NaN or infinity"):
+        decode_dope(bad, [mug], CAM)
+
+
+def test_non_finite_maps_of_the_one_object_decoded_are_refused():
+    # With ``only``, object 0 is skipped: the plate's own channels must still be checked.
+    mug, plate = load_object("mug"), load_object("plate")
+    maps, objs = oracle_maps([(mug, mug_pose(shift=(-0.1, 0.0))), (plate, mug_pose(shift=(0.1, 0.0)))])
+    assert [o.name for o in objs] == ["mug", "plate"]
+    for head in ("keypoints", "circle", "azimuth"):
+        bad = {k: v.copy() for k, v in maps.items()}
+        c = bad[head].shape[0] // 2
+        bad[head][c:] = np.nan  # the plate's half
+        with pytest.raises(KosnetError, match=rf"^maps\.{head}: expected finite belief maps"):
+            decode_kosnet(bad, objs, CAM, only=("plate",))
+        assert len(decode_kosnet(bad, objs, CAM, only=("mug",))) == 1  # the mug's channels are fine
+
+
+@pytest.mark.parametrize("size", [(641, 481), (1280, 721)])
+def test_mapping_back_from_the_letterbox_uses_the_exact_scale_of_each_axis(size):
+    # A detection placed at a point's pixel in the letterboxed input maps back to that point's pixel
+    # in the original image, to 1e-9 px, when the resize is not a whole fraction.
+    W, H = size
+    original = CameraIntrinsics(0.9 * W, 0.9 * W, (W - 1) / 2 + 3.3, (H - 1) / 2 - 2.1, W, H)
+    boxed, _, pad = original.letterboxed(128, 128)
+    mug = load_object("mug")
+    T = mug_pose(shift=(0.08, -0.05))
+    k_in, k_orig = kos_from_pose(T, boxed, mug), kos_from_pose(T, original, mug)
+    (d,) = decode_kosnet(*oracle_maps([(mug, T)]), CAM)  # any detection; its pixels are replaced
+    from dataclasses import replace
+
+    d = replace(d, center_px=k_in.center_px, north_px=k_in.north_px, radius_px=k_in.radius_px)
+    out = to_original_camera(d, (boxed.fx / original.fx, boxed.fy / original.fy), pad, original)
+    np.testing.assert_allclose(out.center_px, k_orig.center_px, atol=1e-9)
+    np.testing.assert_allclose(out.north_px, k_orig.north_px, atol=1e-9)
+    np.testing.assert_array_equal(out.cam_from_object, d.cam_from_object)  # without obj: pose kept
+    assert out.radius_px == pytest.approx(k_orig.radius_px, rel=2e-3)  # the circle is not exactly scaled

@@ -132,3 +132,19 @@ def test_an_image_that_does_not_fit_its_camera_is_named_by_its_path(tmp_path):
     with pytest.raises(DataError) as err:
         evaluate(Predictor("kosnet-small"), BopDataset(data))
     assert str(err.value).startswith(f"{rgb}: image: expected 64x64"), str(err.value)
+
+
+def test_calibration_counts_objects_with_a_discrete_symmetry_and_only_the_samples_gathered():
+    # The box (symmetric, but not about a continuous axis) has azimuth samples like the mug; a
+    # continuous-symmetric plate gathers none. All gathered samples count (DESIGN: objects without
+    # continuous symmetry).
+    from kosnet.decode.evaluation import EvalResult, ObjectResult
+
+    sharp = np.full(72, 1e-6)
+    sharp[10] = 1.0
+    sharp /= sharp.sum()
+    box = ObjectResult("box", True, azimuth_hists=[sharp, sharp], azimuth_true=[math.radians(52.5)] * 2)
+    mug = ObjectResult("mug", False, azimuth_hists=[sharp], azimuth_true=[math.radians(200.0)])
+    cal = EvalResult({"box": box, "mug": mug, "plate": ObjectResult("plate", True)}, 3, "w").calibration()
+    assert cal["n"] == 3
+    assert cal["coverage_90"] == pytest.approx(2 / 3)  # bin 10 holds 52.5 deg, not 200 deg

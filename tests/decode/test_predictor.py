@@ -47,7 +47,10 @@ def test_the_shipped_network_finds_a_rendered_mug_and_its_document_round_trips()
     _, views = demo_views(DemoConfig(width=160, height=160, distractors=0), mug)
     view = views[0]  # the demo's first camera sees the whole mug
     pts = mug.points(500)
-    pred = Predictor("kosnet-kp7-small", precision="fp32").predict(view.rgb, view.camera, objects=["mug"])
+    predictor = Predictor("kosnet-kp7-small", precision="fp32")
+    pred = predictor.predict(view.rgb, view.camera, objects=["mug"])
+    by_name = predictor.predict(view.rgb, view.camera, objects="mug")  # one name, not its letters
+    assert [d.object for d in by_name.view.detections] == [d.object for d in pred.view.detections]
     parsed = parse_detections(pred.view.to_json())
     assert parsed.camera == view.camera and len(parsed.detections) >= 1
     best = min(parsed.detections, key=lambda d: add(d.cam_from_object, view.cam_from_obj, pts))

@@ -183,6 +183,7 @@ def test_steps_and_epochs_are_exclusive():
     [
         (["--angle-ce", "-1"], "angle_ce"),
         (["--angle-ce", "nan"], "angle_ce"),
+        (["--angle-ce", "0.1", "--arch", "dope"], "angle_ce: the DOPE baseline has no angle heads"),
         (["--rerun-every", "0"], "rerun_every"),
         (["--snapshot-every", "0"], "snapshot_every"),
     ],

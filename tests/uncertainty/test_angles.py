@@ -164,3 +164,28 @@ def test_label_modes():
         label_stds("gaussian", POSE, CAM, MUG)
     with pytest.raises(UncertaintyError, match="information"):
         label_stds("fd", POSE, CAM, MUG)
+
+
+@pytest.mark.parametrize("off_pole_rad", [0.0, 1e-5, 1e-3, 1e-2, 0.2])
+def test_the_elevation_spread_near_a_pole_matches_monte_carlo(off_pole_rad):
+    # At 90 deg the elevation's first-order row vanishes (it was 0 there); its true spread is the RMS
+    # tilt of the viewing ray. Against the RMS elevation error of 4,000 poses drawn on the manifold.
+    import gtsam
+
+    from kosnet.uncertainty import angle_stds_from_covariance, orbit_pose, reference_camera
+
+    mug = load_object("mug")
+    camera = reference_camera()
+    T = orbit_pose(0.3, math.pi / 2 - off_pole_rad, 0.5)
+    # A correlated covariance: rotation sigmas 1-2.5 deg, translation 1-3 mm, tilted by a random basis.
+    Q, _ = np.linalg.qr(np.random.default_rng(4).normal(size=(6, 6)))
+    S = np.diag(np.radians([1.0, 1.8, 2.5]).tolist() + [0.001, 0.002, 0.003])
+    C = S @ (0.7 * np.eye(6) + 0.3 * Q @ np.diag([0.2, 0.5, 1, 1.5, 2, 0.8]) @ Q.T) @ S
+    std = angle_stds_from_covariance(C, T, camera, mug)["elevation"]
+    el0 = kos_from_pose(T, camera, mug).elevation
+    pose = gtsam.Pose3(T)
+    draws = np.random.default_rng(5).multivariate_normal(np.zeros(6), C, 4000)
+    drawn = [pose.compose(gtsam.Pose3.Expmap(x)).matrix() for x in draws]
+    err = [kos_from_pose(P, camera, mug).elevation - el0 for P in drawn]
+    rms = math.sqrt(float(np.mean(np.square(err))))
+    assert std == pytest.approx(rms, rel=0.08), (math.degrees(std), math.degrees(rms))

@@ -155,6 +155,26 @@ def test_resolution_does_not_change_the_information(renderer):
     assert np.linalg.norm(L256 - L128) < 0.1 * np.linalg.norm(L128)
 
 
+@pytest.mark.parametrize("width", [160, 192, 320])
+def test_a_grid_block_that_does_not_divide_the_image_keeps_the_information(renderer, width):
+    # 160 and 320 px round to blocks of 1 and 2, giving 160 cells on the longer side, and 192 px to a
+    # block of 2, 96 cells: the information is scaled to a grid of 128 cells. Unscaled, the azimuth
+    # spread was 0.75x, 1.65x and 0.97x the one at 128 px; scaled, the cell count cancels, and what
+    # remains (up to 1.24x at 192 px) is the silhouette's detail on a coarser or finer grid.
+    from kosnet.render import Renderer
+    from kosnet.uncertainty import angle_stds
+
+    sc = scene((MUG, MUG_VISIBLE))
+    ref = angle_stds(pose_information(renderer, sc, 0), MUG_VISIBLE, renderer.camera, MUG)["azimuth"]
+    other = Renderer(reference_camera(width))
+    try:
+        L = pose_information(other, sc, 0)
+    finally:
+        other.release()
+    ratio = angle_stds(L, MUG_VISIBLE, other.camera, MUG)["azimuth"] / ref
+    assert 0.85 < ratio < 1.3, ratio
+
+
 def test_perturbing_a_non_target_object_leaves_information_unchanged(renderer):
     box = trimesh.creation.box(extents=(0.05, 0.05, 0.05))
     a = np.eye(4)
