@@ -305,8 +305,9 @@ class RerunLogger:
 
         ``world/<path>/position_cov``: the n-sigma ellipsoid of the position, metres, in the world frame
         (the translation block, rotated by R). ``world/<path>/rotation_cov``: the n-sigma ellipsoid of the
-        rotation vector, drawn in the object frame and scaled by ``radius_m`` so that its size is the
-        arc length the uncertainty moves a point on the object's bounding sphere.
+        rotation vector (an object-frame tangent, turned into the world frame by R like the position's,
+        R C_rot R^T), centred on the object and scaled by ``radius_m`` so that its size is the arc
+        length the uncertainty moves a point on the object's bounding sphere.
         """
         if self.rec is None:
             return
