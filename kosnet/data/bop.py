@@ -253,6 +253,10 @@ def _check_image(img: SceneImage, seen: set[int]) -> None:
         found = f"{shape[1]}x{shape[0]}" if len(shape) >= 2 else f"shape {shape}"
         raise field_error(DataError, f"image {key}.rgb", f"{img.camera.width}x{img.camera.height}", found)
     H, W = shape[:2]
+    dtype = np.asarray(img.rgb).dtype
+    if len(shape) != 3 or shape[2] != 3 or dtype != np.uint8:  # the rgb PNG the reader expects
+        found = f"shape {shape}, dtype {dtype}"
+        raise field_error(DataError, f"image {key}.rgb", f"an ({H}, {W}, 3) uint8 RGB image", found)
     if img.depth_m is not None and np.shape(img.depth_m) != (H, W):
         raise field_error(
             DataError,

@@ -197,6 +197,9 @@ _SHEAR[0, 1] = 0.3
         (None, {"world_from_camera": 2 * np.eye(4)}, "image 1.world_from_camera"),
         (None, {"depth_m": np.ones((10, 10), np.float32)}, "image 1.depth_m"),
         (None, {"rgb": np.zeros((_H, _W + 1, 3), np.uint8)}, "image 1.rgb"),
+        (None, {"rgb": np.zeros((_H, _W), np.uint8)}, "image 1.rgb"),  # grey: the reader wants RGB
+        (None, {"rgb": np.zeros((_H, _W, 3), np.uint16)}, "image 1.rgb"),
+        (None, {"rgb": np.zeros((_H, _W, 4), np.uint8)}, "image 1.rgb"),
         (None, {"im_id": 0}, "image 0.im_id"),  # twice in one scene: the second would overwrite the first
     ],
 )
