@@ -229,9 +229,10 @@ def projected_bbox(
 
 
 def _check_pose(value: Any, where: str, *, written_inverse: bool = False) -> None:
-    """A finite rigid 4x4 pose whose written translation (of its inverse, if so) the reader takes."""
+    """A finite rigid 4x4 pose whose written translation (of its inverse, if so) the reader takes. The
+    rotation's tolerance is the reader's (1e-3: published rotations are rounded), not a stricter one."""
     try:
-        T = validate_pose(value, where)
+        T = validate_pose(value, where, tol=1e-3)
     except PoseError as err:
         raise DataError(str(err), field=err.field) from None
     t_mm = (inverse(T) if written_inverse else T)[:3, 3] * _MM

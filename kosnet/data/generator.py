@@ -72,7 +72,10 @@ RENDER_FORMAT = "kosnet-render/2"
 """What the generator writes, as part of the dataset identity: a dataset of another format is not resumed.
 2: ``px_count_all`` and ``visib_fract`` count the silhouette outside the image (BOP's padded canvas),
 ``bbox_obj`` follows the pixel-centre convention, distractor cones and cylinders reach their drawn size,
-and FD elevation spreads near a pole are integrated (they were 0 at the pole)."""
+and in the FD labels the elevation spread within 30 degrees of a pole is taken through the exact map
+(it was first-order, 0 at the pole), the information is scaled to a grid of exactly ``grid_px`` cells
+(a change only where ``fd_long_side`` gives a grid of other size) and ``fd_camera`` resizes by whole
+pixels (a change only where the long side does not scale to a whole number)."""
 STALE_TMP_S = 600.0
 """Temporary files of dataset-level writes (``models/``, ``camera.json``, ``kosnet_render.json``) older than
 this (seconds) are leftovers of a killed run and removed; younger ones may belong to a concurrent shard."""

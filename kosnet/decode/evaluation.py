@@ -103,8 +103,9 @@ class EvalResult:
 
     def calibration(self) -> dict[str, Any]:
         """Azimuth calibration over objects without continuous symmetry: 90% coverage and mean NLL."""
-        # The samples are gathered only for objects without continuous symmetry (discrete ones such
-        # as the box count: their azimuth is defined up to the symmetry, which the histogram can hold).
+        # The samples are gathered only for objects without a continuous symmetry about z, the KOS
+        # axis (BOP models are aligned to it on loading): discrete ones such as the box count, their
+        # azimuth being defined up to the symmetry, which the histogram can hold.
         hists = [h for r in self.objects.values() for h in r.azimuth_hists]
         truth = [a for r in self.objects.values() for a in r.azimuth_true]
         if not hists:

@@ -486,10 +486,10 @@ def to_original_camera(
     Pixels map as u = (u_in - pad + 0.5) / s - 0.5 per axis; covariances scale by 1 / s^2. ``scale`` is
     one s for both axes or (s_x, s_y): the letterbox resizes to whole pixels, so its exact per-axis
     scales are ``boxed.fx / original.fx`` and ``boxed.fy / original.fy`` (the nominal scale that
-    :meth:`CameraIntrinsics.letterboxed` returns is off by up to half a pixel across the image when
-    the size does not divide). The pose and its covariance do not change (both cameras see the same
-    rays), unless ``obj`` is given: then they are recomputed by :func:`gaussian_pose` (with
-    ``north_arm``) from the mapped pixels.
+    :meth:`CameraIntrinsics.letterboxed` returns puts the far corner up to half a network-input pixel
+    off, 1.0 px of a 1280 x 721 image, when the size does not divide). The pose and its covariance
+    do not change (both cameras see the same rays), unless ``obj`` is given: then they are recomputed
+    by :func:`gaussian_pose` (with ``north_arm``) from the mapped pixels.
     """
 
     sx, sy = (scale, scale) if np.isscalar(scale) else (float(scale[0]), float(scale[1]))

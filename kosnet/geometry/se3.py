@@ -20,6 +20,7 @@ __all__ = [
     "so3_left_jacobian",
     "so3_right_jacobian",
     "exp_se3",
+    "exp_se3_batch",
     "log_se3",
     "retract",
     "local",
@@ -103,6 +104,28 @@ def exp_se3(xi: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3] = so3_exp(xi[:3])
     T[:3, 3] = so3_left_jacobian(xi[:3]) @ xi[3:]
+    return T
+
+
+def exp_se3_batch(xi: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) poses Exp(xi_n) for (N, 6) tangents xi = [omega, v]: :func:`exp_se3`, vectorised."""
+    xi = np.asarray(xi, dtype=np.float64).reshape(-1, 6)
+    w, v = xi[:, :3], xi[:, 3:]
+    theta2 = np.einsum("ni,ni->n", w, w)
+    small = theta2 < _SMALL**2
+    theta = np.sqrt(np.where(small, 1.0, theta2))
+    a = np.where(small, 1.0 - theta2 / 6.0, np.sin(theta) / theta)
+    b = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(theta)) / theta**2)
+    c = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (theta - np.sin(theta)) / theta**3)
+    W = np.zeros((len(xi), 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    W = W - W.transpose(0, 2, 1)
+    W2 = W @ W
+    T = np.zeros((len(xi), 4, 4))
+    T[:, :3, :3] = np.eye(3) + a[:, None, None] * W + b[:, None, None] * W2
+    V = np.eye(3) + b[:, None, None] * W + c[:, None, None] * W2  # so3_left_jacobian
+    T[:, :3, 3] = np.einsum("nij,nj->ni", V, v)
+    T[:, 3, 3] = 1.0
     return T
 
 

@@ -26,7 +26,7 @@ from scipy.linalg import cho_factor, cho_solve
 from kosnet.errors import field_error
 from kosnet.geometry.camera import CameraIntrinsics
 from kosnet.geometry.kos import KOS_ROWS, kos_jacobian
-from kosnet.geometry.se3 import exp_se3, validate_pose
+from kosnet.geometry.se3 import exp_se3_batch, validate_pose
 from kosnet.uncertainty.errors import UncertaintyError
 
 __all__ = [
@@ -262,12 +262,10 @@ def angle_stds_from_covariance(
         row = J[_ROWS[name]]
         stds[name] = math.sqrt(max(float(row @ C @ row), 0.0))
     # Near a pole the elevation folds over at +-90 deg (its maximum), where its first-order row
-    # vanishes: within five tilt sigmas of one its spread is integrated instead (_pole_elevation_std).
+    # vanishes: within 30 deg of one its spread is taken through the exact map (_pole_elevation_std).
     T = validate_pose(cam_from_obj, "cam_from_obj")
     if abs(_viewing_ray(T)[2]) > math.cos(math.radians(30.0)):
-        near = _pole_elevation_std(C, T)
-        if near is not None:
-            stds["elevation"] = near
+        stds["elevation"] = _pole_elevation_std(C, T, getattr(obj, "symmetry", None))
     return apply_singularity_caps(stds, cam_from_obj)
 
 
@@ -277,37 +275,37 @@ def _viewing_ray(cam_from_obj: np.ndarray) -> np.ndarray:
     return -cam_from_obj[:3, :3].T @ (t / np.linalg.norm(t))
 
 
-def _pole_elevation_std(covariance: np.ndarray, cam_from_obj: np.ndarray) -> float | None:
-    """The elevation's RMS error under ``covariance`` when the viewing ray lies within five sigmas of
-    its tilt from a pole (else None: the first-order spread holds there).
+_POLE_DRAWS = 4096
+"""Fixed standard-normal draws (antithetic pairs, seed 0) for :func:`_pole_elevation_std`: the same labels
+on every run; the RMS they give is within about 1% of its limit."""
 
-    The ray's direction tilts by t, a 2-D Gaussian across the ray (first order in the pose tangent,
-    central differences on ``T Exp(xi)``); the elevation of the tilted ray, asin of its z, is exact, and
-    the mean square of its change is integrated with 24 x 24 Gauss-Hermite nodes. At the pole itself
-    that is the RMS tilt, sqrt(trace), where the first-order spread is 0.
+
+def _pole_elevation_std(covariance: np.ndarray, cam_from_obj: np.ndarray, symmetry: Any = None) -> float:
+    """The elevation's RMS error under ``covariance`` (the [omega, v] tangent of ``cam_from_obj``),
+    through the exact map: the elevation of the viewing ray of ``T Exp(xi)`` for fixed normal draws of
+    xi. Near a pole the first-order spread fails (0 at the pole itself, where the elevation is at its
+    maximum and falls whichever way the ray tilts).
+
+    The declared continuous symmetries' directions are projected out of the covariance first: a turn
+    about the axis moves no ray, but the weak prior's pi rad there, drawn together with the small
+    tilts, would spin them round (the exponential map couples the components), and a plate's labels
+    came out 10x too wide that way between 60 and 90 degrees of elevation.
     """
-    step = 1e-6
-    v0 = _viewing_ray(cam_from_obj)
-    J = np.empty((3, 6))
-    for i in range(6):
-        d = np.zeros(6)
-        d[i] = step
-        plus, minus = _viewing_ray(cam_from_obj @ exp_se3(d)), _viewing_ray(cam_from_obj @ exp_se3(-d))
-        J[:, i] = (plus - minus) / (2.0 * step)
-    across = np.eye(3) - np.outer(v0, v0)
-    lam, vec = np.linalg.eigh(across @ J @ np.asarray(covariance, dtype=np.float64) @ J.T @ across)
-    lam, vec = np.maximum(lam[1:], 0.0), vec[:, 1:]  # the two directions across the ray
-    sigma = math.sqrt(float(lam[1]))
-    from_pole = math.acos(min(1.0, abs(float(v0[2]))))
-    if sigma == 0.0 or from_pole > 5.0 * sigma:
-        return None
-    x, w = np.polynomial.hermite_e.hermegauss(24)  # the standard normal's nodes; weights sum to sqrt(2 pi)
-    a, b = np.meshgrid(x, x, indexing="ij")
-    tilt = (np.sqrt(lam[0]) * a.reshape(-1, 1)) * vec[:, 0] + (np.sqrt(lam[1]) * b.reshape(-1, 1)) * vec[:, 1]
-    rays = v0 + tilt
-    el = np.arcsin(np.clip(rays[:, 2] / np.linalg.norm(rays, axis=1), -1.0, 1.0))
-    weights = np.outer(w, w).reshape(-1) / (2.0 * math.pi)
-    return math.sqrt(float(weights @ (el - math.asin(float(np.clip(v0[2], -1.0, 1.0)))) ** 2))
+    C = np.asarray(covariance, dtype=np.float64)
+    G = symmetry_generators(symmetry) if symmetry is not None else np.zeros((0, 6))
+    if len(G):
+        Q, _ = np.linalg.qr(G.T)
+        P = np.eye(6) - Q @ Q.T
+        C = P @ C @ P
+    lam, vec = np.linalg.eigh(0.5 * (C + C.T))
+    half = np.random.default_rng(0).standard_normal((_POLE_DRAWS // 2, 6))
+    xi = np.concatenate([half, -half]) @ (vec * np.sqrt(np.maximum(lam, 0.0))).T  # (N, 6) ~ N(0, C)
+    moved = cam_from_obj @ exp_se3_batch(xi)  # T Exp(xi), (N, 4, 4)
+    t = moved[:, :3, 3]
+    rays = -np.einsum("nji,nj->ni", moved[:, :3, :3], t / np.linalg.norm(t, axis=1, keepdims=True))
+    el = np.arcsin(np.clip(rays[:, 2], -1.0, 1.0))
+    el0 = math.asin(float(np.clip(_viewing_ray(cam_from_obj)[2], -1.0, 1.0)))
+    return math.sqrt(float(np.mean((el - el0) ** 2)))
 
 
 def angle_stds(
@@ -323,9 +321,9 @@ def angle_stds(
     ``std_k = sqrt(diag(J_kos (Lambda_s + P)^-1 J_kos^T))_k`` for the rows azimuth, elevation, inplane_x
     and inplane_z of :func:`~kosnet.geometry.kos_jacobian`, where Lambda_s is ``information`` with the
     object's declared continuous symmetry projected out (:func:`remove_symmetric_directions`) and P
-    the weak prior. Within five sigmas of a pole the elevation's spread is integrated instead (it folds
-    over at +-90 deg, where its first-order row vanishes). Each value is capped at :data:`STD_CAPS_RAD`
-    (a uniform over the angle's range) and
+    the weak prior. Within 30 degrees of a pole the elevation's spread is the RMS through the exact
+    map instead (it folds over at +-90 deg, where its first-order row vanishes). Each value is capped
+    at :data:`STD_CAPS_RAD` (a uniform over the angle's range) and
     set to the cap where the angle is undefined (azimuth and inplane_z at elevation +-90 deg,
     inplane_x with the x axis on the viewing ray).
 

@@ -225,11 +225,12 @@ def grid_block(camera: Any, grid_px: int | None) -> int:
 
 
 def _grid_count_scale(camera: Any, grid_px: int | None) -> float:
-    """The information sums over grid cells, and an integer block gives a longer side of
-    ``max(W, H) // block`` cells, anywhere in about (2/3, 4/3) x ``grid_px``: scaling by the squared
-    ratio gives the information of a grid of exactly ``grid_px`` cells on the longer side, so that it
-    does not depend on the image's resolution (1 when the block divides the image exactly)."""
-    if grid_px is None:
+    """The information sums over grid cells, and an integer block gives ``max(W, H) // block`` cells
+    on the longer side, from about 2/3 to 3/2 of ``grid_px`` (96 at 192 px, 191 at 191 px): scaled by
+    (grid_px / cells)^2, the information is that of a grid of exactly ``grid_px`` cells, so that it
+    does not depend on the image's resolution (1 at 128 and 256 px). An image smaller than the grid
+    is not scaled up: its pixels are all the detail there is (at 64 px the spreads are wider)."""
+    if grid_px is None or max(camera.width, camera.height) < int(grid_px):
         return 1.0
     block = grid_block(camera, grid_px)
     cells = max(camera.width // block, camera.height // block)

@@ -417,12 +417,25 @@ def test_the_dope_detection_keeps_the_pnp_pose_and_its_covariance_is_taken_there
     (d,) = decode_dope(maps, [mug], CAM)
     det = dope_as_detection(d, CAM, mug, (36, 72, 72))
     np.testing.assert_allclose(det.cam_from_object, d.cam_from_object, atol=1e-12)  # re-orthonormalised
-    # The covariance is the Gaussian one linearised at the PnP pose: (J^T W J + P)^-1 with J there.
-    _, C_at = gaussian_pose(det, CAM, mug, at=d.cam_from_object)
-    np.testing.assert_allclose(det.pose_covariance, C_at, rtol=1e-9)
-    T_map, C_map = gaussian_pose(det, CAM, mug)
+    # The covariance is the Gaussian one linearised at the PnP pose, (J^T W J + P)^-1 with J the KOS
+    # Jacobian there, assembled here from its rows: centre, radius, azimuth, elevation and the north
+    # point or in-plane-x (whichever map_pose uses), with the detection's own variances.
+    from kosnet.decode.kos import histogram_mean_std, map_pose
+
+    J = kos_jacobian(d.cam_from_object, CAM, mug)
+    _, use = map_pose(det, CAM, mug)
+    az_std = histogram_mean_std(det.azimuth_hist, True, 0.0, 2 * math.pi)[1]
+    el_std = histogram_mean_std(det.elevation_hist, False, -math.pi / 2, math.pi / 2)[1]
+    ip_std = histogram_mean_std(det.inplane_x_hist, True, 0.0, 2 * math.pi)[1]
+    rows = [(J[0:2], det.center_cov_px2), (J[2:3], [[det.radius_std_px**2]])]
+    rows += [(J[3:4], [[az_std**2]]), (J[4:5], [[el_std**2]])]
+    rows += [(J[7:9], det.north_cov_px2)] if use == "z" else [(J[5:6], [[ip_std**2]])]
+    info = np.diag([math.pi**-2] * 3 + [1.0] * 3)  # gaussian_pose's default weak prior (pi rad, 1 m)
+    for Jr, C in rows:
+        info += Jr.T @ np.linalg.inv(np.asarray(C, dtype=np.float64)) @ Jr
+    np.testing.assert_allclose(det.pose_covariance, np.linalg.inv(info), rtol=1e-6, atol=1e-14)
+    T_map, _ = gaussian_pose(det, CAM, mug)
     assert not np.allclose(T_map, d.cam_from_object, atol=1e-9)  # the histograms' MAP is elsewhere
-    assert np.all(np.isfinite(kos_jacobian(d.cam_from_object, CAM, mug)))
 
 
 def test_a_bad_dope_map_is_named_not_an_index_or_key_error():

@@ -86,3 +86,19 @@ def test_validate_pose_returns_the_nearest_rotation_to_a_slightly_off_one():
     np.testing.assert_allclose(M[:3, :3], R, atol=1e-6)
     np.testing.assert_array_equal(M[:3, 3], T[:3, 3])
     assert np.abs(T[:3, :3].T @ T[:3, :3] - np.eye(3)).max() > 1e-7  # the input really was off
+
+
+def test_exp_se3_batch_matches_gtsam_pose3_expmap():
+    rng = np.random.default_rng(12)
+    xi = np.concatenate(
+        [
+            rng.normal(scale=[1.0, 1.0, 1.0, 0.1, 0.1, 0.1], size=(20, 6)),
+            rng.normal(scale=1e-9, size=(3, 6)),  # the Taylor branch
+            [[0.0, 0.0, np.pi - 1e-9, 0.01, 0.0, 0.0], [0.0] * 6],
+        ]
+    )
+    batch = se3.exp_se3_batch(xi)
+    assert batch.shape == (len(xi), 4, 4)
+    for x, T in zip(xi, batch, strict=True):
+        np.testing.assert_allclose(T, gtsam.Pose3.Expmap(x).matrix(), atol=1e-12)
+        np.testing.assert_allclose(T, se3.exp_se3(x), atol=1e-12)

@@ -189,3 +189,24 @@ def test_the_elevation_spread_near_a_pole_matches_monte_carlo(off_pole_rad):
     err = [kos_from_pose(P, camera, mug).elevation - el0 for P in drawn]
     rms = math.sqrt(float(np.mean(np.square(err))))
     assert std == pytest.approx(rms, rel=0.08), (math.degrees(std), math.degrees(rms))
+
+
+@pytest.mark.parametrize("name", ["plate", "can"])
+def test_a_symmetric_objects_elevation_spread_near_a_pole_ignores_the_prior_about_its_axis(name):
+    # The prior's wide spread about the symmetry axis moves no viewing ray. Drawn together with the
+    # small tilts, it spun them round and took the plate's labels from 1.3 to 18 degrees beyond 60
+    # degrees of elevation; the spread must be continuous across the 30-degree switch to the exact
+    # map and the same for any prior width about the axis.
+    obj = load_object(name)
+    camera = reference_camera()
+    info = np.diag([3e3, 2e3, 1e3, 4e6, 5e6, 1e6])
+
+    def elevation_std(el_deg, sigma_rot):
+        T = orbit_pose(0.3, math.radians(el_deg), 0.5)
+        prior = PosePrior(sigma_rot_rad=sigma_rot)
+        return angle_stds(info, T, camera, obj, prior=prior)["elevation"]
+
+    for el in (60.5, 70.0, 80.0, 89.0):
+        assert elevation_std(el, CIRCULAR_STD_CAP_RAD) == pytest.approx(elevation_std(el, 0.5), rel=0.02)
+    first_order, exact = elevation_std(59.9, CIRCULAR_STD_CAP_RAD), elevation_std(60.1, CIRCULAR_STD_CAP_RAD)
+    assert exact == pytest.approx(first_order, rel=0.05)

@@ -159,8 +159,9 @@ def test_resolution_does_not_change_the_information(renderer):
 def test_a_grid_block_that_does_not_divide_the_image_keeps_the_information(renderer, width):
     # 160 and 320 px round to blocks of 1 and 2, giving 160 cells on the longer side, and 192 px to a
     # block of 2, 96 cells: the information is scaled to a grid of 128 cells. Unscaled, the azimuth
-    # spread was 0.75x, 1.65x and 0.97x the one at 128 px; scaled, the cell count cancels, and what
-    # remains (up to 1.24x at 192 px) is the silhouette's detail on a coarser or finer grid.
+    # spread of one mug pose was 0.75x, 1.65x and 0.77x the one at 128 px (docs/uncertainty.md);
+    # scaled, the cell count cancels, and what remains (up to 1.24x at 192 px) is the silhouette's
+    # detail on a coarser or finer grid.
     from kosnet.render import Renderer
     from kosnet.uncertainty import angle_stds
 
