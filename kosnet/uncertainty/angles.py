@@ -186,13 +186,20 @@ def remove_symmetric_directions(information: np.ndarray, symmetry: Any) -> np.nd
         (6, 6) information with ``L @ g == 0`` for every generator g.
     """
     L = validate_information(information)
-    G = symmetry_generators(symmetry)
-    if len(G) == 0:
+    P = _symmetry_projector(symmetry)
+    if P is None:
         return L
-    Q, _ = np.linalg.qr(G.T)
-    P = np.eye(6) - Q @ Q.T
     out = P @ L @ P
     return 0.5 * (out + out.T)
+
+
+def _symmetry_projector(symmetry: Any) -> np.ndarray | None:
+    """I - Q Q^T, Q an orthonormal basis of the continuous-symmetry generators; None without any."""
+    G = symmetry_generators(symmetry)
+    if len(G) == 0:
+        return None
+    Q, _ = np.linalg.qr(G.T)
+    return np.eye(6) - Q @ Q.T
 
 
 def pose_covariance(
@@ -222,8 +229,7 @@ def pose_covariance(
 
 def _defined_measure(cam_from_obj: np.ndarray) -> dict[str, float]:
     """Length of the image-plane part of the vector each angle is measured from (1: well defined)."""
-    R, t = cam_from_obj[:3, :3], cam_from_obj[:3, 3]
-    v = -R.T @ (t / np.linalg.norm(t))
+    v = _viewing_ray(cam_from_obj)
     cos_el = math.hypot(v[0], v[1])
     return {
         "azimuth": cos_el,
@@ -266,7 +272,7 @@ def angle_stds_from_covariance(
     T = validate_pose(cam_from_obj, "cam_from_obj")
     if abs(_viewing_ray(T)[2]) > math.cos(math.radians(30.0)):
         stds["elevation"] = _pole_elevation_std(C, T, getattr(obj, "symmetry", None))
-    return apply_singularity_caps(stds, cam_from_obj)
+    return apply_singularity_caps(stds, T)
 
 
 def _viewing_ray(cam_from_obj: np.ndarray) -> np.ndarray:
@@ -292,10 +298,8 @@ def _pole_elevation_std(covariance: np.ndarray, cam_from_obj: np.ndarray, symmet
     came out 10x too wide that way between 60 and 90 degrees of elevation.
     """
     C = np.asarray(covariance, dtype=np.float64)
-    G = symmetry_generators(symmetry) if symmetry is not None else np.zeros((0, 6))
-    if len(G):
-        Q, _ = np.linalg.qr(G.T)
-        P = np.eye(6) - Q @ Q.T
+    P = _symmetry_projector(symmetry)
+    if P is not None:
         C = P @ C @ P
     lam, vec = np.linalg.eigh(0.5 * (C + C.T))
     half = np.random.default_rng(0).standard_normal((_POLE_DRAWS // 2, 6))

@@ -152,16 +152,17 @@ def test_resume_refuses_other_arguments(rendered):
     assert summary.scenes_skipped == 2 and summary.images_rendered == 0
 
 
-def test_resume_refuses_a_dataset_of_an_older_render_format(tmp_path):
-    config = RenderConfig(
-        out=tmp_path,
-        objects=("can",),
-        scenes=1,
-        images_per_scene=1,
-        resolution=(32, 24),
-        uncertainty="spike",
-        ranges=RandomizationRanges(plane_p=0.0, distractors=(0, 0), instances_per_object=(1, 1)),
+def _one_can(out, resolution, **extra) -> RenderConfig:
+    """One spike-labelled scene of one can on a plain background (no plane, no distractors)."""
+    ranges = RandomizationRanges(plane_p=0.0, distractors=(0, 0), instances_per_object=(1, 1))
+    return RenderConfig(
+        out=out, objects=("can",), scenes=1, images_per_scene=1, resolution=resolution,
+        uncertainty="spike", ranges=ranges, **extra,
     )
+
+
+def test_resume_refuses_a_dataset_of_an_older_render_format(tmp_path):
+    config = _one_can(tmp_path, (32, 24))
     render_dataset(config, progress=False)
     doc_path = tmp_path / "train" / "kosnet_render.json"
     doc = json.loads(doc_path.read_text())
@@ -255,16 +256,7 @@ def test_spike_mode_with_a_background_folder(tmp_path):
     for i, color in enumerate(((255, 0, 0), (0, 0, 255))):
         cv2.imwrite(str(folder / f"bg{i}.png"), np.full((40, 50, 3), color, np.uint8))
     out = tmp_path / "spike"
-    config = RenderConfig(
-        out=out,
-        objects=("can",),
-        scenes=1,
-        images_per_scene=1,
-        resolution=(48, 40),
-        uncertainty="spike",
-        backgrounds=folder,
-        ranges=RandomizationRanges(plane_p=0.0, distractors=(0, 0), instances_per_object=(1, 1)),
-    )
+    config = _one_can(out, (48, 40), backgrounds=folder)
     render_dataset(config, progress=False)
     doc = json.loads((out / "train" / "kosnet_render.json").read_text())
     assert doc["backgrounds"]["images"] == 2 and doc["uncertainty"] == "spike"
