@@ -84,6 +84,8 @@ class InstanceGT:
         gt_index: index in ``scene_gt.json`` (mask file names use it).
         bbox_visib: ``bbox_visib`` or None.
         px_count_visib: visible pixel count or None.
+        px_count_all: pixels of the whole silhouette, the part outside the image included (BOP's
+            ``px_count_all``, the denominator of ``visib_fract``), or None.
         cam_from_model: (4, 4) metres, the pose of the dataset's model frame (equal to ``cam_from_obj``
             unless the reader moved a symmetry axis onto z).
         uncertainty: ``"fd"`` or ``"spike"`` as labelled, None without labels.
@@ -100,6 +102,7 @@ class InstanceGT:
     gt_index: int = 0
     bbox_visib: tuple[int, int, int, int] | None = None
     px_count_visib: int | None = None
+    px_count_all: int | None = None
     cam_from_model: np.ndarray | None = None
     uncertainty: str | None = None
 
@@ -751,6 +754,12 @@ class BopDataset:
             out["visib_fract"] = float(_floats([entry["visib_fract"]], 1, f"{where}.visib_fract")[0])
         if "px_count_visib" in entry:
             out["px_count_visib"] = _int(entry["px_count_visib"], f"{where}.px_count_visib", minimum=0)
+        if "px_count_all" in entry:
+            n_all = _int(entry["px_count_all"], f"{where}.px_count_all", minimum=0)
+            if n_all < out.get("px_count_visib", 0):
+                expected = f"an integer >= px_count_visib ({out['px_count_visib']})"
+                raise field_error(DataError, f"{where}.px_count_all", expected, n_all)
+            out["px_count_all"] = n_all
         return out
 
     @staticmethod

@@ -356,6 +356,17 @@ def test_missing_and_malformed_files_name_file_and_key(tmp_path):
         BopDataset(tmp_path)[0]
     with pytest.raises(DataError, match="split folder 'test'"):
         BopDataset(tmp_path, split="test")
+    gt["0"][0]["obj_id"] = 1
+    (scene / "scene_gt.json").write_text(json.dumps(gt))
+    info_path = scene / "scene_gt_info.json"
+    info = json.loads(info_path.read_text())
+    below_visib = info["0"][0]["px_count_visib"] - 1
+    for bad, why in ((-1, ">= 0"), (3.5, "integer"), (below_visib, ">= px_count_visib")):
+        info_path.write_text(json.dumps({"0": [{**info["0"][0], "px_count_all": bad}, *info["0"][1:]]}))
+        with pytest.raises(DataError, match=rf"px_count_all: expected .*{why}"):
+            BopDataset(tmp_path)[0]
+    info_path.write_text(json.dumps(info))
+    assert BopDataset(tmp_path)[0].instances[0].px_count_all == info["0"][0]["px_count_all"]
     (tmp_path / "models" / "models_info.json").unlink()
     with pytest.raises(DataError, match="models_info.json"):
         BopDataset(tmp_path)

@@ -220,6 +220,9 @@ def test_visib_fract_counts_the_silhouette_outside_the_image(tmp_path):
         assert gi["visib_fract"] == pytest.approx(fract, abs=0.03)
         assert gi["visib_fract"] == pytest.approx(n_in / n_direct, abs=1e-12)
         assert gi["px_count_all"] == n_direct and gi["px_count_visib"] == gi["px_count_valid"] == n_in
+    # The reader hands the same counts back.
+    read = BopDataset(tmp_path / "s")[0].instances
+    assert [(i.px_count_all, i.px_count_visib) for i in read] == [(n, k) for _, n, k in expected]
     mask_png = cv2.imread(str(tmp_path / "s" / "mask" / "000000_000000.png"), cv2.IMREAD_UNCHANGED)
     np.testing.assert_array_equal(mask_png > 0, labels[0].mask)  # BOP's masks stay in-image
     # Labels built by hand without px_count_all fall back to the in-image mask (documented).
