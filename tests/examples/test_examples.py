@@ -752,3 +752,67 @@ def test_fit_decode_labels_each_zoom_as_the_zoom_flag_reads_it():
     for text in ("off", "1.4,1.8", "1.4,1.8,mirror", "1.4,roll15", "1.4,1.8,mirror,roll15,roll30", "mirror"):
         label = example._zoom_label(parse_zoom(text))
         assert label == text and parse_zoom(label) == parse_zoom(text)
+
+
+# ---- examples/average_weights.py ---------------------------------------------------------------------
+
+
+def test_average_weights_writes_the_mean_network_with_its_provenance(tmp_path, capsys, tiny_dataset):
+    import torch
+
+    from kosnet.model.weights import load_weights, read_weights_meta
+
+    a = _save_random(tmp_path / "a.safetensors")
+    b = _save_random(tmp_path / "b.safetensors", [("circle", slice(0, 1), 0.3)])
+    out = tmp_path / "avg.safetensors"
+    argv = [str(out), str(a), str(b), "--factors", "1,3", "--decode-from", "kosnet-kp7-small"]
+    assert load_example("average_weights").main(argv) == 0
+    assert "averaged 2 networks" in capsys.readouterr().out
+    avg, meta = load_weights(out)  # the sha256 of the new file is in its sidecar
+    (net_a, meta_a), (net_b, meta_b) = load_weights(a), load_weights(b)
+    for key, value in avg.state_dict().items():
+        if value.is_floating_point():
+            want = (net_a.state_dict()[key] + 3 * net_b.state_dict()[key]) / 4
+            torch.testing.assert_close(value, want, rtol=1e-6, atol=1e-7)
+    assert [(e["sha256"], e["factor"]) for e in meta["averaged_from"]] == [
+        (meta_a["sha256"], 1.0),
+        (meta_b["sha256"], 3.0),
+    ]
+    shipped = read_weights_meta(EXAMPLES.parent / "kosnet" / "weights" / "kosnet-kp7-small.safetensors")
+    assert meta["zoom"] == shipped["zoom"] and meta["decode"] == shipped["decode"]
+    assert meta["train_command"].startswith("python examples/average_weights.py") and "bn_update" not in meta
+    # With training images the BatchNorm statistics are estimated again; the weights stay the mean.
+    from kosnet.model import build
+    from kosnet.model.weights import save_weights
+
+    mugs = []
+    for seed in (1, 2):
+        torch.manual_seed(seed)
+        mugs.append(tmp_path / f"mug{seed}.safetensors")
+        save_weights(build("kosnet-kp2", "small", ("mug",)), mugs[-1], input_size=(128, 128))
+    argv = [str(out), *map(str, mugs)]
+    assert load_example("average_weights").main(argv) == 0
+    avg, _ = load_weights(out)
+    argv += ["--bn-data", str(tiny_dataset), "--bn-images", "4", "--uncertainty", "spike"]
+    assert load_example("average_weights").main(argv) == 0
+    bn, meta = load_weights(out)
+    assert meta["bn_update"]["images"] == 1 and "zoom" not in meta  # the tiny set has one image
+    changed = [k for k, v in bn.state_dict().items() if not torch.equal(v, avg.state_dict()[k])]
+    assert changed and all("running_" in k or "num_batches" in k for k in changed)
+
+
+@pytest.mark.parametrize(
+    "argv, field",
+    [
+        (["o.txt", "kosnet-small"], "out"),
+        (["o.safetensors", "kosnet-small", "--factors", "1,x"], "--factors"),
+        (["o.safetensors", "kosnet-small", "dope-small"], "arch"),
+        (["o.safetensors", "/nonexistent.safetensors"], "inputs"),
+    ],
+)
+def test_average_weights_reports_bad_input_in_one_line(argv, field, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert load_example("average_weights").main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("average_weights: error:") and field in err and "\n" not in err
+    assert not list(tmp_path.iterdir())  # nothing written
