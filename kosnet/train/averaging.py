@@ -93,8 +93,9 @@ def recompute_batchnorm(
     """Estimate every BatchNorm layer's running mean and variance again from ``dataset``'s images.
 
     The statistics are the plain (cumulative) average over the batches of a seeded random subset of
-    ``images`` items, as ``torch.optim.swa_utils.update_bn`` computes them; no weight changes. The
-    model is left in eval mode.
+    ``images`` items, as ``torch.optim.swa_utils.update_bn`` computes them (every batch weighs alike,
+    so a short last batch is dropped when there is a full one); no weight changes. The batches go
+    to the model's device. The model is left in eval mode.
 
     Args:
         model: the network (its BatchNorm layers are updated in place).
@@ -106,7 +107,7 @@ def recompute_batchnorm(
         channels_last: the memory format training used.
 
     Returns:
-        The number of images seen.
+        The number of images seen (a multiple of ``batch_size`` unless fewer were drawn).
 
     Raises:
         WeightsError: ``images`` or ``batch_size`` below 1, or an empty dataset.
@@ -119,13 +120,19 @@ def recompute_batchnorm(
         raise field_error(WeightsError, "dataset", "at least one image", 0)
     generator = torch.Generator().manual_seed(seed)
     chosen = torch.randperm(len(dataset), generator=generator)[: min(images, len(dataset))].tolist()
-    loader = DataLoader(Subset(dataset, chosen), batch_size=batch_size, shuffle=False)
+    # update_bn weighs every batch alike, so a short last batch is dropped when there is a full one.
+    drop_last = len(chosen) >= batch_size
+    loader = DataLoader(Subset(dataset, chosen), batch_size=batch_size, shuffle=False, drop_last=drop_last)
     memory_format = torch.channels_last if channels_last else torch.contiguous_format
+    device = next(model.parameters()).device
+    seen = 0
 
     def batches():
+        nonlocal seen
         for batch in loader:
+            seen += int(batch["image"].shape[0])
             yield batch["image"].contiguous(memory_format=memory_format)
 
-    torch.optim.swa_utils.update_bn(batches(), model)
+    torch.optim.swa_utils.update_bn(batches(), model, device=device)
     model.eval()
-    return len(chosen)
+    return seen

@@ -757,48 +757,65 @@ def test_fit_decode_labels_each_zoom_as_the_zoom_flag_reads_it():
 # ---- examples/average_weights.py ---------------------------------------------------------------------
 
 
+def _save_seeded(path, seed, objects=("mug", "plate")):
+    import torch
+
+    from kosnet.model import build
+    from kosnet.model.weights import save_weights
+
+    torch.manual_seed(seed)
+    save_weights(build("kosnet-kp2", "small", objects), path, input_size=(128, 128), data_seeds={"s": seed})
+    return path
+
+
 def test_average_weights_writes_the_mean_network_with_its_provenance(tmp_path, capsys, tiny_dataset):
     import torch
 
     from kosnet.model.weights import load_weights, read_weights_meta
 
-    a = _save_random(tmp_path / "a.safetensors")
-    b = _save_random(tmp_path / "b.safetensors", [("circle", slice(0, 1), 0.3)])
+    a = _save_seeded(tmp_path / "a.safetensors", 1)
+    b = _save_seeded(tmp_path / "b.safetensors", 2)
     out = tmp_path / "avg.safetensors"
     argv = [str(out), str(a), str(b), "--factors", "1,3", "--decode-from", "kosnet-kp7-small"]
     assert load_example("average_weights").main(argv) == 0
-    assert "averaged 2 networks" in capsys.readouterr().out
+    assert "BatchNorm statistics averaged too" in capsys.readouterr().out
     avg, meta = load_weights(out)  # the sha256 of the new file is in its sidecar
     (net_a, meta_a), (net_b, meta_b) = load_weights(a), load_weights(b)
-    for key, value in avg.state_dict().items():
-        if value.is_floating_point():
-            want = (net_a.state_dict()[key] + 3 * net_b.state_dict()[key]) / 4
-            torch.testing.assert_close(value, want, rtol=1e-6, atol=1e-7)
-    assert [(e["sha256"], e["factor"]) for e in meta["averaged_from"]] == [
-        (meta_a["sha256"], 1.0),
-        (meta_b["sha256"], 3.0),
+    floats = [k for k, v in avg.state_dict().items() if v.is_floating_point()]
+    assert sum(not torch.equal(net_a.state_dict()[k], net_b.state_dict()[k]) for k in floats) > 50
+    for key in floats:
+        want = (net_a.state_dict()[key] + 3 * net_b.state_dict()[key]) / 4
+        torch.testing.assert_close(avg.state_dict()[key], want, rtol=1e-6, atol=1e-7)
+    assert [(e["sha256"], e["factor"], e["data_seeds"]) for e in meta["averaged_from"]] == [
+        (meta_a["sha256"], 1.0, {"s": 1}),
+        (meta_b["sha256"], 3.0, {"s": 2}),
     ]
     shipped = read_weights_meta(EXAMPLES.parent / "kosnet" / "weights" / "kosnet-kp7-small.safetensors")
     assert meta["zoom"] == shipped["zoom"] and meta["decode"] == shipped["decode"]
+    assert meta["decode_from"] == {"source": "kosnet-kp7-small", "copied": ["decode", "zoom", "edge_refine"]}
     assert meta["train_command"].startswith("python examples/average_weights.py") and "bn_update" not in meta
+    assert meta["data_seeds"] is None  # no data was read
     # With training images the BatchNorm statistics are estimated again; the weights stay the mean.
-    from kosnet.model import build
-    from kosnet.model.weights import save_weights
-
-    mugs = []
-    for seed in (1, 2):
-        torch.manual_seed(seed)
-        mugs.append(tmp_path / f"mug{seed}.safetensors")
-        save_weights(build("kosnet-kp2", "small", ("mug",)), mugs[-1], input_size=(128, 128))
+    mugs = [_save_seeded(tmp_path / f"mug{seed}.safetensors", seed, ("mug",)) for seed in (1, 2)]
     argv = [str(out), *map(str, mugs)]
     assert load_example("average_weights").main(argv) == 0
-    avg, _ = load_weights(out)
-    argv += ["--bn-data", str(tiny_dataset), "--bn-images", "4", "--uncertainty", "spike"]
+    avg, meta = load_weights(out)
+    assert meta["decode_from"] == {"source": str(mugs[0]), "copied": []}
+    argv += ["--bn-data", str(tiny_dataset), "--bn-images", "4", "--uncertainty", "spike", "--seed", "3"]
     assert load_example("average_weights").main(argv) == 0
+    assert "BatchNorm statistics from 1 images" in capsys.readouterr().out
     bn, meta = load_weights(out)
     assert meta["bn_update"]["images"] == 1 and "zoom" not in meta  # the tiny set has one image
+    assert meta["data_seeds"]["augment_seed"] == 3 and meta["data_seeds"]["root"] == str(tiny_dataset)
+    assert meta["bn_update"]["augment"] is True  # the paper's augmentation, as kosnet train's default
     changed = [k for k, v in bn.state_dict().items() if not torch.equal(v, avg.state_dict()[k])]
     assert changed and all("running_" in k or "num_batches" in k for k in changed)
+    # --no-augment reaches the data: other statistics than under the augmentation.
+    assert load_example("average_weights").main([*argv, "--no-augment"]) == 0
+    plain, meta = load_weights(out)
+    assert meta["bn_update"]["augment"] is False
+    means = [k for k in plain.state_dict() if "running_mean" in k]
+    assert any(not torch.equal(plain.state_dict()[k], bn.state_dict()[k]) for k in means)
 
 
 @pytest.mark.parametrize(
@@ -808,6 +825,16 @@ def test_average_weights_writes_the_mean_network_with_its_provenance(tmp_path, c
         (["o.safetensors", "kosnet-small", "--factors", "1,x"], "--factors"),
         (["o.safetensors", "kosnet-small", "dope-small"], "arch"),
         (["o.safetensors", "/nonexistent.safetensors"], "inputs"),
+        (["o.safetensors", "kosnet-small", "--bn-images", "4"], "--bn-images"),
+        (["o.safetensors", "kosnet-small", "--zoom-p", "0.5"], "--zoom-p"),
+        (["o.safetensors", "kosnet-small", "--bn-data", ".", "--bn-images", "0"], "--bn-images"),
+        (["o.safetensors", "kosnet-small", "--bn-data", ".", "--seed", "-1"], "--seed"),
+        (["o.safetensors", "kosnet-small", "--bn-data", ".", "--zoom-p", "2"], "--zoom-p"),
+        (["o.safetensors", "kosnet-small", "--bn-data", ".", "--blur-sigma", "2,1"], "--blur-sigma"),
+        (["o.safetensors", "kosnet-small", "--bn-data", ".", "--zoom-range", "1"], "--zoom-range"),
+        (["o.safetensors", "kosnet-small", "--bn-data", ".", "--no-augment", "--zoom-p", "1"], "augment"),
+        (["o.safetensors", "kosnet-small", "--bn-data", "/nonexistent"], "--bn-data"),
+        (["o.safetensors", "kosnet-small", "--decode-from", "nope"], "--decode-from"),
     ],
 )
 def test_average_weights_reports_bad_input_in_one_line(argv, field, tmp_path, capsys, monkeypatch):
@@ -816,3 +843,16 @@ def test_average_weights_reports_bad_input_in_one_line(argv, field, tmp_path, ca
     err = capsys.readouterr().err.strip()
     assert err.startswith("average_weights: error:") and field in err and "\n" not in err
     assert not list(tmp_path.iterdir())  # nothing written
+
+
+def test_average_weights_refuses_to_overwrite_an_input_or_write_under_a_file(tmp_path, capsys):
+    a = _save_seeded(tmp_path / "a.safetensors", 1)
+    before = a.read_bytes()
+    assert load_example("average_weights").main([str(a), str(a)]) == 2
+    assert "out: expected a path other than the inputs" in capsys.readouterr().err
+    assert a.read_bytes() == before
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    assert load_example("average_weights").main([str(blocker / "o.safetensors"), str(a)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("average_weights: error: out: cannot write") and "\n" not in err

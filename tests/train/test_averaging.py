@@ -87,6 +87,11 @@ def test_batchnorm_statistics_are_those_of_the_images_seen(tmp_path):
     again, _ = load_weights(path)
     recompute_batchnorm(again, dataset, images=8, batch_size=4, channels_last=False)
     torch.testing.assert_close(again.state_dict(), net.state_dict())
+    # A short last batch would weigh as much as a full one: it is dropped (10 drawn, 8 seen).
+    seen.clear()
+    assert recompute_batchnorm(net, dataset, images=10, batch_size=4, channels_last=False) == 8
+    assert [len(x) for x in seen] == [4, 4]
+    assert recompute_batchnorm(net, dataset, images=3, batch_size=4, channels_last=False) == 3
     with pytest.raises(WeightsError, match="images: expected an integer >= 1"):
         recompute_batchnorm(net, dataset, images=0)
     with pytest.raises(WeightsError, match="batch_size: expected an integer >= 1"):
