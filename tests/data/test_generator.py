@@ -12,6 +12,7 @@ import pytest
 import trimesh
 
 from kosnet.data.bop import BopDataset, InstanceLabel, SceneImage, write_scene
+from kosnet.data.bop_models import write_models
 from kosnet.data.dataset import BopKosDataset
 from kosnet.data.generator import RENDER_FORMAT, RenderConfig, render_dataset
 from kosnet.data.randomize import RandomizationRanges, sample_camera, sample_scene
@@ -215,15 +216,17 @@ def test_visib_fract_counts_the_silhouette_outside_the_image(tmp_path):
         expected.append((fract, n_direct, int(mask.sum())))
     # Nothing in front: visib_fract is the share of the whole silhouette inside the image.
     rgb = np.zeros((80, 96, 3), np.uint8)
-    write_scene(tmp_path / "s", [SceneImage(0, rgb, cam, np.eye(4), labels, depth_m=np.ones((80, 96)))])
-    for gi, (fract, n_direct, n_in) in zip(_gt_info(tmp_path / "s"), expected, strict=True):
+    scene_dir = tmp_path / "ds" / "train" / "000000"
+    write_scene(scene_dir, [SceneImage(0, rgb, cam, np.eye(4), labels, depth_m=np.ones((80, 96)))])
+    for gi, (fract, n_direct, n_in) in zip(_gt_info(scene_dir), expected, strict=True):
         assert gi["visib_fract"] == pytest.approx(fract, abs=0.03)
         assert gi["visib_fract"] == pytest.approx(n_in / n_direct, abs=1e-12)
         assert gi["px_count_all"] == n_direct and gi["px_count_visib"] == gi["px_count_valid"] == n_in
     # The reader hands the same counts back.
-    read = BopDataset(tmp_path / "s")[0].instances
+    write_models(tmp_path / "ds", [load_object("mug")])  # obj_id 1; the reader needs a models folder
+    read = BopDataset(tmp_path / "ds")[0].instances
     assert [(i.px_count_all, i.px_count_visib) for i in read] == [(n, k) for _, n, k in expected]
-    mask_png = cv2.imread(str(tmp_path / "s" / "mask" / "000000_000000.png"), cv2.IMREAD_UNCHANGED)
+    mask_png = cv2.imread(str(scene_dir / "mask" / "000000_000000.png"), cv2.IMREAD_UNCHANGED)
     np.testing.assert_array_equal(mask_png > 0, labels[0].mask)  # BOP's masks stay in-image
     # Labels built by hand without px_count_all fall back to the in-image mask (documented).
     plain = [
