@@ -1,7 +1,7 @@
 """Accuracy against training images: checkpoints of one lineage, decoded alike, on validation data.
 
     python examples/learning_curve.py runs/data_val2 \\
-        --point 243200=runs/kosnet_kp7/model.safetensors --point 1227200=kosnet-kp7-small \\
+        --point 243200=runs/kosnet_kp7/model.safetensors --point 1355200=kosnet-kp7-small \\
         --json curve.json --plot learning_curve.png
 
 Each ``--point IMAGES=WEIGHTS`` is a network and the number of training images it has seen (its
