@@ -57,16 +57,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
-def _pair(text: str, flag: str, like: str) -> tuple[float, float]:
-    from kosnet.errors import KosnetError, field_error
-
-    try:
-        lo, hi = (float(v) for v in text.split(","))
-    except ValueError:
-        raise field_error(KosnetError, flag, f"two numbers LO,HI like {like}", text) from None
-    return lo, hi
-
-
 def _factors(text: str | None) -> list[float] | None:
     from kosnet.errors import KosnetError, field_error
 
@@ -82,31 +72,17 @@ def _factors(text: str | None) -> list[float] | None:
 
 
 def _augment(args: argparse.Namespace) -> Any:
-    """The dataset's ``augment``, built from the flags as ``kosnet train`` builds it."""
-    from kosnet.data.augment import AugmentConfig
-    from kosnet.errors import KosnetError, field_error
+    """The dataset's ``augment``, built from the flags by ``kosnet train``'s own builder; an error
+    names the flag."""
+    from kosnet.errors import KosnetError
+    from kosnet.train.cli import augment_from_args
+    from kosnet.train.config import TrainConfigError
 
-    if args.no_augment:
-        return False
-    settings: dict[str, Any] = {}
-    for flag, key in (("--zoom-p", "zoom_p"), ("--flip-p", "flip_p")):
-        value = getattr(args, key)
-        if value is not None:
-            if not (math.isfinite(value) and 0.0 <= value <= 1.0):
-                raise field_error(KosnetError, flag, "a probability in [0, 1]", value)
-            settings[key] = value
-    ranges = (
-        ("--blur-sigma", args.blur_sigma, "blur_sigma_range", "0.1,0.64"),
-        ("--zoom-range", args.zoom_range, "zoom_range", "1,2"),
-    )
-    for flag, text, key, like in ranges:
-        if text is not None:
-            settings[key] = _pair(text, flag, like)
-            try:
-                AugmentConfig(**{key: settings[key]})
-            except KosnetError as err:
-                raise field_error(KosnetError, flag, f"LO,HI like {like} ({err})", text) from None
-    return AugmentConfig(**settings) if settings else True
+    try:
+        return augment_from_args(args)
+    except TrainConfigError as err:
+        flag = "--" + (err.field or "augment").replace("_", "-")
+        raise KosnetError(f"{flag}: {err}", field=flag) from None
 
 
 def _check_flags(args: argparse.Namespace) -> None:

@@ -125,14 +125,7 @@ def recompute_batchnorm(
     loader = DataLoader(Subset(dataset, chosen), batch_size=batch_size, shuffle=False, drop_last=drop_last)
     memory_format = torch.channels_last if channels_last else torch.contiguous_format
     device = next(model.parameters()).device
-    seen = 0
-
-    def batches():
-        nonlocal seen
-        for batch in loader:
-            seen += int(batch["image"].shape[0])
-            yield batch["image"].contiguous(memory_format=memory_format)
-
-    torch.optim.swa_utils.update_bn(batches(), model, device=device)
+    batches = (batch["image"].contiguous(memory_format=memory_format) for batch in loader)
+    torch.optim.swa_utils.update_bn(batches, model, device=device)
     model.eval()
-    return seen
+    return len(chosen) - len(chosen) % batch_size if drop_last else len(chosen)

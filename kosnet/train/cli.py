@@ -189,7 +189,7 @@ def _pair(text: str, field: str, example: str) -> tuple[float, float]:
     return lo, hi
 
 
-def _augment(args: argparse.Namespace) -> Any:
+def augment_from_args(args: argparse.Namespace) -> Any:
     """The dataset's ``augment``: False (``--no-augment``), True (the paper's augmentations) or an
     :class:`~kosnet.data.augment.AugmentConfig` with the ``--blur-sigma LO,HI`` range, the zoom
     (``--zoom-p``, ``--zoom-range``) and the flip (``--flip-p``)."""
@@ -333,7 +333,7 @@ def _run(args: argparse.Namespace) -> int:
         input_size=input_size,
         stride=8,
         uncertainty=args.uncertainty,
-        augment=_augment(args),
+        augment=augment_from_args(args),
         seed=args.seed,
     )
     if objects is None:
